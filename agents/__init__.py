@@ -1,0 +1,1 @@
+"""TorchRL PPO agent for AsvDocking (see issue 4)."""

@@ -1,0 +1,1 @@
+"""Command line, benchmarks and the benchmark matrix of dockbench."""

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Installs dockbench on a fresh Debian machine: the system libraries for
+# headless MuJoCo rendering (OSMesa, software), then a virtual environment in
+# .venv with the project and its test extras. Safe to run again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6 libgl1-mesa-dri >/dev/null
+  else
+    echo "warning: libOSMesa missing and cannot apt-get install it; rgb_array rendering will be unavailable" >&2
+  fi
+fi
+
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null || PY=python3
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+# torch==2.13.0 is pinned in pyproject.toml: pip takes the local CPU wheel.
+.venv/bin/python -m pip install -q -e ".[dev]"
+echo "dockbench installed in .venv"

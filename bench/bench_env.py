@@ -1,0 +1,168 @@
+"""Environment speed: raw mj_step, single env, batched env, and HalfCheetah-v5 as a yardstick.
+
+``python -m bench.bench_env [--quick] [--out results/env]`` prints a Markdown table
+and writes ``results/env/benchmark.md`` and ``.json`` (command, seed, git revision).
+Everything runs on one core (torch not involved; MuJoCo is single-threaded here)
+and in one process, so the ratios are comparable within the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import mujoco
+import numpy as np
+
+from bench._results import markdown_table, provenance, write_atomic, write_json
+
+GOAL_SINGLE = 15_000  # env steps/s
+GOAL_BATCHED = 30_000  # vessel-steps/s
+
+
+def _rate(fn, min_seconds: float) -> float:
+    """Calls per second of ``fn`` (which returns how many units it did), best of 3 repeats."""
+    best = 0.0
+    for _ in range(3):
+        done, t0 = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < min_seconds:
+            done += fn()
+        best = max(best, done / elapsed)
+    return best
+
+
+def bench_mj_step(seconds: float) -> dict:
+    from envs.simulation import HarbourSimulation
+
+    sim = HarbourSimulation(1)
+    m, d = sim.model, sim.data
+    sim.set_state([0], np.array([[sim.berth_xy[0] - 200, sim.berth_xy[1], 0, 2, 0, 0]]))
+    d.ctrl[sim.thrust_act[0]] = [50, 50, 0]
+
+    def run():
+        for _ in range(200):
+            mujoco.mj_step(m, d)
+        return 200
+
+    with_cb = _rate(run, seconds)
+    sim.hydro.uninstall()
+    without_cb = _rate(run, seconds)
+    sim.close()
+    return {"mj_step/s (hull + harbour, hydrodynamics callback)": with_cb,
+            "mj_step/s (no callback)": without_cb}
+
+
+def bench_single(seconds: float, seed: int) -> float:
+    from envs.docking import AsvDockingEnv
+
+    env = AsvDockingEnv()
+    env.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (1000, 5)).astype(np.float32)
+    state = {"k": 0}
+
+    def run():
+        for _ in range(100):
+            k = state["k"] = (state["k"] + 1) % 1000
+            _, _, term, trunc, _ = env.step(actions[k])
+            if term or trunc:
+                env.reset()
+        return 100
+
+    rate = _rate(run, seconds)
+    env.close()
+    return rate
+
+
+def bench_batched(n: int, seconds: float, seed: int) -> float:
+    from envs.batched import AsvDockingVectorEnv
+
+    vec = AsvDockingVectorEnv(n)
+    vec.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
+    state = {"k": 0}
+
+    def run():
+        for _ in range(10):
+            k = state["k"] = (state["k"] + 1) % 50
+            vec.step(actions[k])
+        return 10 * n
+
+    rate = _rate(run, seconds)
+    vec.close()
+    return rate
+
+
+def bench_half_cheetah(seconds: float, seed: int) -> float | None:
+    import gymnasium as gym
+
+    try:
+        env = gym.make("HalfCheetah-v5")
+    except Exception as err:  # a missing optional dependency must not kill the table
+        print(f"HalfCheetah-v5 unavailable: {err}", file=sys.stderr)
+        return None
+    env.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (1000, 6)).astype(np.float32)
+    state = {"k": 0}
+
+    def run():
+        for _ in range(100):
+            k = state["k"] = (state["k"] + 1) % 1000
+            _, _, term, trunc, _ = env.step(actions[k])
+            if term or trunc:
+                env.reset()
+        return 100
+
+    rate = _rate(run, seconds)
+    env.close()
+    return rate
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="short timings and small batches (for tests)")
+    parser.add_argument("--out", default="results/env")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    seconds = 0.2 if args.quick else 2.0
+    sizes = (4,) if args.quick else (16, 64, 256)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+    rows = []
+    for name, rate in bench_mj_step(seconds).items():
+        rows.append([name, f"{rate:,.0f}", ""])
+    single = bench_single(seconds, args.seed)
+    rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
+                 f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}"])
+    batched = {}
+    for n in sizes:
+        batched[n] = bench_batched(n, seconds, args.seed)
+        rows.append([f"batched env, {n} vessels, vessel-steps/s", f"{batched[n]:,.0f}",
+                     f"goal ≥ {GOAL_BATCHED:,}: {'PASS' if batched[n] >= GOAL_BATCHED else 'FAIL'}; "
+                     f"{batched[n] / single:.2f}× single"])
+    cheetah = bench_half_cheetah(seconds, args.seed)
+    if cheetah is not None:
+        rows.append(["HalfCheetah-v5 (gymnasium), env steps/s", f"{cheetah:,.0f}",
+                     f"single AsvDocking = {single / cheetah:.2f}× HalfCheetah"])
+
+    from envs.simulation import HarbourSimulation
+
+    sim = HarbourSimulation(1)
+    setting = (f"physics step {sim.model.opt.timestep} s × {sim.frame_skip} substeps = "
+               f"{sim.control_dt} s control step; one process, one core")
+    sim.close()
+    table = markdown_table(["measure", "rate", "note"], rows)
+    prov = provenance(["python", "-m", "bench.bench_env", *(argv if argv is not None else sys.argv[1:])],
+                      seed=args.seed, setting=setting, quick=args.quick)
+    md = (f"# Environment speed\n\n{setting}.\n\n{table}\n\n"
+          f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).\n")
+    print(md)
+    write_atomic(os.path.join(args.out, "benchmark.md"), md)
+    write_json(os.path.join(args.out, "benchmark.json"),
+               {"provenance": prov, "rows": [dict(zip(["measure", "rate", "note"], r)) for r in rows]})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""``dockbench``: the suite's command line.
+
+Subcommands (more arrive with the agents and bench issues):
+
+* ``demo``       one docking episode with the scripted controller: outcome + map PNG
+* ``bench-env``  environment speed benchmark (``bench/bench_env.py``)
+* ``bench-lmt``  linear model tree against its peers (``bench/bench_lmt.py``)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    import numpy as np
+
+    import envs  # noqa: F401
+    from bench.baselines import ScriptedDockingController
+    from envs import plotting
+
+    env = gym.make(f"envs:{args.env}").unwrapped
+    controller = ScriptedDockingController(env.sim.model)
+    obs, info = env.reset(seed=args.seed)
+    path = [env.sim.pose()[0].copy()]
+    total, t0 = 0.0, time.perf_counter()
+    while True:
+        obs, reward, terminated, truncated, info = env.step(controller(obs))
+        total += reward
+        path.append(info["pose"].copy())
+        if terminated or truncated:
+            break
+    wall = time.perf_counter() - t0
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    png = out / "map.png"
+    plotting.save_map(png, env.sim.harbour, {"scripted controller": np.array(path)},
+                      title=f"{args.env} seed {args.seed}: {info['outcome']} after {info['steps']} steps")
+    summary = {"env": args.env, "seed": args.seed, "outcome": info["outcome"], "steps": info["steps"],
+               "return": round(total, 3), "final_berth_distance_m": round(info["berth_distance"], 3),
+               "wall_s": round(wall, 3), "map": str(png)}
+    print(json.dumps(summary, indent=2))
+    env.close()
+    return 0
+
+
+def _bench_env(args: argparse.Namespace) -> int:
+    from bench import bench_env
+
+    return bench_env.main(["--quick"] if args.quick else [])
+
+
+def _bench_lmt(args: argparse.Namespace) -> int:
+    from bench import bench_lmt
+
+    return bench_lmt.main(args.rest)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="dockbench", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="one episode with the scripted controller; prints the outcome, writes a map")
+    p.add_argument("--env", default="AsvDocking-v0")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="results/demo")
+    p.set_defaults(func=_demo)
+    p = sub.add_parser("bench-env", help="environment speed benchmark")
+    p.add_argument("--quick", action="store_true")
+    p.set_defaults(func=_bench_env)
+    p = sub.add_parser("bench-lmt", help="linear model tree against its peers")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_bench_lmt)
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""The batched AsvDocking env: N vessels in one MuJoCo model, one call steps all.
+
+Route: every hull lives in one ``MjModel`` (``compose.build_scene(n_hulls=N)``)
+with hull-hull contacts disabled and the hydrodynamics vectorised over hulls
+in one ``mjcb_passive`` call, so a physics step costs one ``mj_step`` for all
+vessels. Each vessel keeps its own random generator, seeded ``seed + i`` as
+gymnasium's own vector envs do, so vessel i reproduces the single env reset
+with ``seed + i`` step for step (tested).
+
+Autoreset follows gymnasium 1.x (``autoreset_mode``): ``NEXT_STEP`` (default:
+the step after an episode ends resets that vessel and its action is ignored),
+``SAME_STEP`` (reset at once, last observation in ``info["final_obs"]``) or
+``DISABLED`` (call ``reset(options={"reset_mask": mask})``; what TorchRL's
+``GymWrapper`` wants).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from . import task as task_lib
+from .episodes import DockingConfig, check_actions, parse_start
+
+
+class AsvDockingVectorEnv(gym.vector.VectorEnv):
+    """N AsvDocking vessels stepped together; API of ``gymnasium.vector.VectorEnv``.
+
+    ``options`` of ``reset``: ``reset_mask`` (bool (N,), which vessels to reset;
+    others keep going), ``starts`` ((N, 6) array or list with None for "draw at
+    random", in the single env's [x, y, psi, u, v, r] format). Keyword
+    arguments are those of ``AsvDockingEnv`` (``DockingConfig``).
+    """
+
+    def __init__(self, num_envs: int, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 render_mode: str | None = None, **kwargs):
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, "
+                             f"got {autoreset_mode!r}") from None
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config = DockingConfig.from_kwargs(**kwargs)
+        self.num_envs = int(num_envs)
+        self.episodes = self.config.build(self.num_envs)
+        self.sim = self.episodes.sim
+        self.single_observation_space, self.single_action_space = self.config.spaces()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {"autoreset_mode": mode, "render_modes": ["rgb_array"], "render_fps": 4}
+        self.render_mode = render_mode
+        self.autoreset_mode = mode
+        self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._needs_reset = np.ones(self.num_envs, dtype=bool)
+        self._renderer = None
+
+    @property
+    def dt(self) -> float:
+        return self.sim.control_dt
+
+    def _seed(self, seed) -> None:
+        n = self.num_envs
+        if seed is None:
+            return
+        seeds = [seed + i for i in range(n)] if isinstance(seed, (int, np.integer)) else list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"seed must be an int or a list of {n} ints, got {len(seeds)} seeds")
+        # The same construction as gymnasium.utils.seeding.np_random, per vessel.
+        self._rngs = [gym.utils.seeding.np_random(int(s))[0] for s in seeds]
+
+    def reset(self, *, seed=None, options: dict | None = None):
+        self._seed(seed)
+        options = {} if options is None else dict(options)
+        unknown = sorted(set(options) - {"reset_mask", "starts"})
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; allowed: ['reset_mask', 'starts']")
+        n = self.num_envs
+        mask = np.ones(n, dtype=bool)
+        if "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (n,) or mask.dtype != bool:
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},), "
+                                 f"got {mask.dtype} {mask.shape}")
+        starts = None
+        if "starts" in options:
+            given = options["starts"]
+            if len(given) != n:
+                raise ValueError(f"options['starts'] must have one entry per vessel ({n}), got {len(given)}")
+            starts = [None if s is None else parse_start(s, f"options['starts'][{i}]")
+                      for i, s in enumerate(given)]
+        hulls = np.flatnonzero(mask)
+        sensed = self.episodes.reset(hulls, [self._rngs[h] for h in hulls],
+                                     None if starts is None else [starts[h] for h in hulls])
+        self._needs_reset[hulls] = False
+        info = {"start": self.episodes.starts.copy(), "_start": mask.copy()}
+        return sensed["obs"].astype(np.float32), info
+
+    def step(self, actions):
+        a = check_actions(actions, (self.num_envs, 5))
+        n = self.num_envs
+        ep = self.episodes
+        pending = np.flatnonzero(self._needs_reset)
+        if self.autoreset_mode == AutoresetMode.DISABLED and pending.size:
+            raise RuntimeError(f"vessels {pending.tolist()} ended their episodes; reset them with "
+                               "reset(options={'reset_mask': mask}) before stepping (autoreset DISABLED)")
+        obs, reward, terminated, truncated, info = ep.step(a)
+        obs = obs.copy()
+        outcome = info.pop("outcome_code")
+        info["outcome"] = np.array([task_lib.OUTCOME_NAMES[c] for c in outcome], dtype=object)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP and pending.size:
+            # Those vessels were done at the previous step: this step only resets them.
+            sensed = ep.reset(pending, [self._rngs[h] for h in pending])
+            obs[pending] = sensed["obs"][pending]
+            reward[pending] = 0.0
+            terminated[pending] = False
+            truncated[pending] = False
+            info["outcome"][pending] = "running"
+        done = terminated | truncated
+        self._needs_reset = done.copy()
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            ended = np.flatnonzero(done)
+            info["final_obs"] = np.where(done[:, None], obs, 0.0).astype(np.float32)
+            info["_final_obs"] = done.copy()
+            info["final_info"] = {"outcome": info["outcome"].copy(), "_outcome": done.copy()}
+            sensed = ep.reset(ended, [self._rngs[h] for h in ended])
+            obs[ended] = sensed["obs"][ended]
+            self._needs_reset[:] = False
+        for key in list(info):
+            if not key.startswith("_") and key not in ("final_info",):
+                info.setdefault("_" + key, np.ones(n, dtype=bool))
+        return obs.astype(np.float32), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from .rendering import make_renderer
+            self._renderer = make_renderer(self.sim.model, 480, 480)
+        self._renderer.update_scene(self.sim.data, camera="map")
+        return self._renderer.render()
+
+    def close_extras(self, **kwargs):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if getattr(self, "sim", None) is not None:
+            self.sim.close()

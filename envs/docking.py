@@ -1,0 +1,135 @@
+"""AsvDocking-v0: dock R/V Gunnerus at a berth in Trondheim's inner harbour.
+
+Environment assembly only: the physics lives in ``simulation`` (MuJoCo model,
+hydrodynamics callback, sensors), the task in ``task`` (reward, outcomes).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from . import task as task_lib
+from .episodes import ACTION_NAMES, OBS_NAMES, DockingConfig, check_actions, parse_start
+
+__all__ = ["AsvDockingEnv", "OBS_NAMES", "ACTION_NAMES"]
+
+
+class AsvDockingEnv(gym.Env):
+    """Dock R/V Gunnerus (3-DOF MuJoCo hull, two azimuths aft, one bow tunnel) at a berth.
+
+    **Action** (paper eq. 1), ``Box(-1, 1, (5,), float32)``; values outside [-1, 1] are
+    clipped, non-finite values or a wrong shape raise ``ValueError``:
+
+    ====  ==========================  ======================================
+    idx   name                        physical range (0 ↦ 0, piecewise linear)
+    ====  ==========================  ======================================
+    0     f1: port azimuth thrust     [-70, 100] kN
+    1     f2: starboard azimuth       [-70, 100] kN
+    2     f3: bow tunnel thrust       [-50, 50] kN, + pushes the bow to port
+    3     α1: port azimuth angle      [-90°, 90°], + turns thrust to port
+    4     α2: starboard azimuth angle [-90°, 90°]
+    ====  ==========================  ======================================
+
+    Thrust follows the command with a first-order lag and the azimuth angle with a
+    slew-rate limit (MJCF actuators, see ``models/xml/vessel.xml``).
+
+    **Observation** (paper eq. 2), ``Box((9,), float32)``; body frame x forward, y to port:
+
+    ====  =====  ==============================================  ====================
+    idx   name   meaning                                         unit / bounds
+    ====  =====  ==============================================  ====================
+    0     x̃      berth point ahead of the CG                     m, ±max_berth_distance
+    1     ỹ      berth point to port of the CG                   m, ±max_berth_distance
+    2     ψ̃      berth heading minus heading, wrapped            rad, [-π, π]
+    3     u      surge velocity                                  m/s, ±10
+    4     v      sway velocity                                   m/s, ±10
+    5     r      yaw rate                                        rad/s, ±2
+    6     l      1 if the hull touches an obstacle (contacts)    {0, 1}
+    7     d_o    hull → nearest obstacle (``mj_geomDistance``)   m, [-50, sensor_range]
+    8     ψ̃_o    bearing of that point from the CG, rel. heading  rad, [-π, π]
+    ====  =====  ==============================================  ====================
+
+    **Episode**: a control step is ``frame_skip`` physics steps (default 5 × 0.05 s =
+    0.25 s, so 800 steps are 200 s: enough to dock from 400 m at a realistic 2 m/s
+    average). Starts are drawn with ``self.np_random`` (area-uniform water
+    ``min_start_distance``…``max_start_distance`` from the berth, clearance
+    ``start_clearance`` from every obstacle, random heading and velocity), or given by
+    ``reset(options={"start": [x, y, psi, u, v, r]})`` (or a dict with those keys).
+    Outcomes and the reward are documented in ``envs.task``; ``info`` carries
+    ``outcome``, each reward term as ``reward_<term>``, ``command`` (the physical
+    command [N, N, N, rad, rad]) and ``thrusters`` (the actual thruster state).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, *, harbour: str = "trondheim", frame_skip: int = 5,
+                 max_episode_steps: int = 1500, max_start_distance: float = 400.0,
+                 min_start_distance: float = 30.0, start_clearance: float = 15.0,
+                 max_start_surge: float = 2.0, max_start_sway: float = 0.3,
+                 max_start_yaw_rate: float = 0.01, current_speed: float = 0.0,
+                 current_direction: float = 0.0, wind_speed: float = 0.0,
+                 wind_direction: float = 0.0, sensor_range: float = 1000.0,
+                 task: task_lib.DockingTask | None = None, render_mode: str | None = None,
+                 width: int = 480, height: int = 480, camera: str = "map"):
+        super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.config = DockingConfig(
+            harbour=harbour, frame_skip=frame_skip, max_episode_steps=max_episode_steps,
+            max_start_distance=max_start_distance, min_start_distance=min_start_distance,
+            start_clearance=start_clearance, max_start_surge=max_start_surge, max_start_sway=max_start_sway,
+            max_start_yaw_rate=max_start_yaw_rate, current_speed=current_speed,
+            current_direction=current_direction, wind_speed=wind_speed, wind_direction=wind_direction,
+            sensor_range=sensor_range, task=task_lib.DockingTask() if task is None else task)
+        self.task = self.config.task
+        self.max_episode_steps = self.config.max_episode_steps
+        self.episodes = self.config.build(1)
+        self.sim = self.episodes.sim
+        self.observation_space, self.action_space = self.config.spaces()
+        self.render_mode = render_mode
+        self._render_size = (int(height), int(width))
+        self._camera = camera
+        self._renderer = None
+
+    @property
+    def dt(self) -> float:
+        """Control step (s)."""
+        return self.sim.control_dt
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = sorted(set(options) - {"start"})
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; allowed: ['start']")
+        starts = [parse_start(options["start"])] if "start" in options else None
+        sensed = self.episodes.reset(np.array([0]), [self.np_random], starts)
+        info = {"outcome": "running", "start": self.episodes.starts[0].copy(),
+                "berth_distance": float(sensed["berth_distance"][0])}
+        return sensed["obs"][0].astype(np.float32), info
+
+    def step(self, action):
+        if self.episodes.done[0]:
+            raise RuntimeError("step() called after the episode ended; call reset()")
+        a = check_actions(action, (5,))
+        obs, reward, terminated, truncated, info = self.episodes.step(a[None])
+        out = {k: (v[0].copy() if v.ndim > 1 else v[0].item()) for k, v in info.items()}
+        out["outcome"] = task_lib.OUTCOME_NAMES[out.pop("outcome_code")]
+        return obs[0].astype(np.float32), float(reward[0]), bool(terminated[0]), bool(truncated[0]), out
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from .rendering import make_renderer
+            self._renderer = make_renderer(self.sim.model, *self._render_size)
+        self._renderer.update_scene(self.sim.data, camera=self._camera)
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if getattr(self, "sim", None) is not None:
+            self.sim.close()

@@ -1,0 +1,193 @@
+"""Episode bookkeeping for n hulls: starts, steps, rewards, outcomes.
+
+Shared by the single env (n = 1) and the batched env (n = N), so that both
+produce the same trajectory from the same start and actions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from . import task as task_lib
+from .simulation import HarbourSimulation, action_to_command
+
+OBS_NAMES = ("x_tilde", "y_tilde", "psi_tilde", "u", "v", "r", "l", "d_o", "psi_tilde_o")
+ACTION_NAMES = ("f1", "f2", "f3", "alpha1", "alpha2")
+START_KEYS = ("x", "y", "psi", "u", "v", "r")
+
+
+def observation_bounds(max_berth_distance: float, sensor_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the 9 observations; velocities are physical limits of the vessel, with margin."""
+    low = np.array([-max_berth_distance, -max_berth_distance, -math.pi, -10.0, -10.0, -2.0,
+                    0.0, -50.0, -math.pi], dtype=np.float32)
+    high = np.array([max_berth_distance, max_berth_distance, math.pi, 10.0, 10.0, 2.0,
+                     1.0, sensor_range, math.pi], dtype=np.float32)
+    return low, high
+
+
+def parse_start(start: Any, where: str = "options['start']") -> np.ndarray:
+    """A start as [x, y, psi, u, v, r] (m, m, rad, m/s, m/s, rad/s) from a sequence or dict."""
+    if isinstance(start, dict):
+        missing = [k for k in ("x", "y", "psi") if k not in start]
+        unknown = sorted(set(start) - set(START_KEYS))
+        if missing or unknown:
+            raise ValueError(f"{where} needs keys x, y, psi and optional u, v, r; "
+                             f"missing {missing}, unknown {unknown}")
+        start = [start["x"], start["y"], start["psi"], start.get("u", 0.0),
+                 start.get("v", 0.0), start.get("r", 0.0)]
+    arr = np.asarray(start, dtype=np.float64)
+    if arr.shape != (6,):
+        raise ValueError(f"{where} must be [x, y, psi, u, v, r] (shape (6,)), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{where} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """Validate normalised actions of ``shape`` and clip them to [-1, 1] (documented clipping)."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape} ([f1, f2, f3, alpha1, alpha2] in [-1, 1]), "
+                         f"got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a)).tolist()
+        raise ValueError(f"action must be finite (allowed range [-1, 1]); non-finite entries at {bad}")
+    return np.clip(a, -1.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class DockingConfig:
+    """Everything that defines an AsvDocking variant (the env kwargs, less rendering)."""
+
+    harbour: str = "trondheim"
+    frame_skip: int = 5  # physics steps per control step (5 x 0.05 s = 0.25 s)
+    max_episode_steps: int = 1500  # control steps (375 s)
+    max_start_distance: float = 400.0  # m from the berth
+    min_start_distance: float = 30.0  # m
+    start_clearance: float = 15.0  # m, hull to nearest obstacle at the start
+    max_start_surge: float = 2.0  # m/s, u ~ U[0, max]
+    max_start_sway: float = 0.3  # m/s, v ~ U[-max, max]
+    max_start_yaw_rate: float = 0.01  # rad/s, r ~ U[-max, max]
+    current_speed: float = 0.0  # m/s
+    current_direction: float = 0.0  # rad, direction the current sets towards (world, ccw from east)
+    wind_speed: float = 0.0  # m/s
+    wind_direction: float = 0.0  # rad, direction the wind blows towards (world, ccw from east)
+    sensor_range: float = 1000.0  # m, d_o saturates here
+    task: task_lib.DockingTask = dataclasses.field(default_factory=task_lib.DockingTask)
+
+    def __post_init__(self) -> None:
+        if int(self.max_episode_steps) != self.max_episode_steps or self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}")
+        if not 0 <= self.min_start_distance < self.max_start_distance:
+            raise ValueError(f"need 0 <= min_start_distance < max_start_distance, got "
+                             f"{self.min_start_distance!r}, {self.max_start_distance!r}")
+        for name in ("start_clearance", "max_start_surge", "max_start_sway", "max_start_yaw_rate",
+                     "current_speed", "wind_speed"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        for name in ("current_direction", "wind_direction"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite (rad), got {getattr(self, name)!r}")
+        if not isinstance(self.task, task_lib.DockingTask):
+            raise ValueError(f"task must be a DockingTask, got {type(self.task).__name__}")
+        if self.max_start_distance >= self.task.max_berth_distance:
+            raise ValueError(f"max_start_distance ({self.max_start_distance}) must be below the task's "
+                             f"max_berth_distance ({self.task.max_berth_distance})")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> "DockingConfig":
+        """Like the constructor, but an unknown keyword is a ValueError naming the allowed ones."""
+        allowed = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown AsvDocking kwargs {unknown}; allowed: {allowed}")
+        return cls(**kwargs)
+
+    def build(self, n_hulls: int) -> "DockingEpisodes":
+        sim = HarbourSimulation(n_hulls, harbour=self.harbour, frame_skip=self.frame_skip,
+                                current_speed=self.current_speed, current_direction=self.current_direction,
+                                wind_speed=self.wind_speed, wind_direction=self.wind_direction,
+                                sensor_range=self.sensor_range)
+        start_kwargs = dict(max_distance=float(self.max_start_distance),
+                            min_distance=float(self.min_start_distance),
+                            clearance=float(self.start_clearance), max_surge=float(self.max_start_surge),
+                            max_sway=float(self.max_start_sway), max_yaw_rate=float(self.max_start_yaw_rate))
+        return DockingEpisodes(sim, self.task, self.max_episode_steps, start_kwargs)
+
+    def spaces(self):
+        """(observation_space, action_space) of one vessel."""
+        import gymnasium as gym
+
+        low, high = observation_bounds(self.task.max_berth_distance, self.sensor_range)
+        return (gym.spaces.Box(low, high, dtype=np.float32),
+                gym.spaces.Box(-1.0, 1.0, shape=(5,), dtype=np.float32))
+
+
+class DockingEpisodes:
+    """Episodes of n hulls in one ``HarbourSimulation``."""
+
+    def __init__(self, sim: HarbourSimulation, task: task_lib.DockingTask, max_episode_steps: int,
+                 start_kwargs: dict):
+        self.sim, self.task = sim, task
+        self.max_episode_steps = int(max_episode_steps)
+        self.start_kwargs = start_kwargs
+        n = sim.n
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.prev_distance = np.zeros(n)
+        self.done = np.ones(n, dtype=bool)
+        self.starts = np.zeros((n, 6))
+
+    def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None) -> dict:
+        """Start episodes of ``hulls``: at ``starts[k]`` where given (validated), else drawn from ``rngs[k]``."""
+        for k, h in enumerate(hulls):
+            start = None if starts is None else starts[k]
+            if start is None:
+                start = self.sim.sample_start(rngs[k], int(h), **self.start_kwargs)
+            else:
+                clearance = self.sim.start_clearance(int(h), start)
+                if clearance <= 0.0:
+                    raise ValueError(f"start {np.round(start, 3).tolist()} overlaps an obstacle "
+                                     f"(distance {clearance:.2f} m)")
+            self.starts[h] = start
+        self.sim.set_state(hulls, self.starts[hulls])
+        self.sim.refresh()
+        sensed = self.sim.observe()
+        self.steps[hulls] = 0
+        self.done[hulls] = False
+        self.prev_distance[hulls] = sensed["berth_distance"][hulls]
+        return sensed
+
+    def step(self, actions: np.ndarray):
+        """Advance all hulls one control step with clipped normalised ``actions`` (n, 5).
+
+        Hulls whose episode has ended are held at rest in place (zero command)
+        until they are reset; their results must be ignored by the caller.
+        """
+        sim, task = self.sim, self.task
+        commands = action_to_command(actions)
+        commands[self.done] = 0.0
+        sim.command(commands)
+        sim.step()
+        self.steps += 1
+        sensed = sim.observe()
+        d = sensed["berth_distance"]
+        obs = sensed["obs"]
+        outcome = task_lib.classify(task, d, obs[:, 2], sensed["speed"], sim.contact)
+        left_area = d > task.max_berth_distance
+        terms = task_lib.reward_terms(task, self.prev_distance, d, obs[:, 2], sensed["speed"],
+                                      obs[:, 7], actions, outcome, left_area)
+        self.prev_distance = d.copy()
+        terminated = (outcome != task_lib.RUNNING) | left_area
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        outcome = np.where((outcome == task_lib.RUNNING) & (truncated | left_area), task_lib.TIMEOUT, outcome)
+        reward = task_lib.total_reward(terms)
+        self.done |= terminated | truncated
+        info = {f"reward_{k}": v for k, v in terms.items()}
+        info.update(outcome_code=outcome, left_area=left_area, berth_distance=d, command=commands,
+                    thrusters=sim.thruster_state(), pose=sensed["pose"], steps=self.steps.copy())
+        return obs, reward, terminated, truncated, info

@@ -1,0 +1,312 @@
+"""Physics accessors: n Gunnerus hulls in one MuJoCo harbour model.
+
+The gymnasium env (``docking.py``) is this with one hull, the batched env
+(``batched.py``) with many; both call the same methods, so their trajectories
+agree. The model comes from ``compose.build_scene`` (hulls never collide with
+each other, only with the harbour), the hydrodynamics from
+``hydrodynamics`` (a ``mjcb_passive`` callback vectorised over hulls).
+
+Stepping uses raw ``mujoco.mj_step`` with indices resolved once by name
+(dm_control's named access costs ~5x plain indexing, STACK.md). After the
+substeps of a control step, ``mj_kinematics`` + ``mj_collision`` refresh geom
+poses and contacts so that the observation describes the state the agent
+sees. ``mj_forward`` is never called mid-episode: it would rewrite derived
+quantities of every hull, and a reset of one hull must not touch the others.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from . import compose, hydrodynamics, vessel
+
+# Order of the hull's actuators, matching the action A = [f1, f2, f3, α1, α2] (paper eq. 1).
+THRUST_ACTUATORS = ("port_thrust", "starboard_thrust", "bow_thrust")
+SLEW_ACTUATORS = ("port_slew", "starboard_slew")
+AZIMUTH_JOINTS = ("port_azimuth", "starboard_azimuth")
+HULL_JOINTS = ("x", "y", "yaw")
+
+# Largest distance from the CG to any point of the hull: half the diagonal of
+# L_pp x beam, plus margin (used only to skip obstacles that cannot be nearest).
+_HULL_RADIUS = 0.5 * math.hypot(32.0, 10.0)
+
+
+def _id(model: mujoco.MjModel, objtype: mujoco.mjtObj, name: str) -> int:
+    i = mujoco.mj_name2id(model, objtype, name)
+    if i < 0:
+        raise KeyError(f"model has no {objtype.name[6:].lower()} named {name!r}")
+    return i
+
+
+def wrap_angle(a):
+    """Wrap to [-π, π)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class HarbourSimulation:
+    """n hulls in one harbour; state, actuation, sensing by index arrays."""
+
+    def __init__(self, n_hulls: int = 1, *, harbour: str = "trondheim", frame_skip: int = 5,
+                 timestep: float | None = None, current_speed: float = 0.0,
+                 current_direction: float = 0.0, wind_speed: float = 0.0,
+                 wind_direction: float = 0.0, sensor_range: float = 1000.0):
+        if int(n_hulls) != n_hulls or n_hulls < 1:
+            raise ValueError(f"n_hulls must be an integer >= 1, got {n_hulls!r}")
+        if int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be an integer >= 1, got {frame_skip!r}")
+        if not (math.isfinite(sensor_range) and sensor_range > 0):
+            raise ValueError(f"sensor_range must be finite and > 0 m, got {sensor_range!r}")
+        self.n = n = int(n_hulls)
+        self.frame_skip = int(frame_skip)
+        self.sensor_range = float(sensor_range)
+        self.harbour = compose.get_harbour(harbour)
+        self.model = m = compose.build_scene(self.harbour, n_hulls=n, timestep=timestep)
+        self.data = d = mujoco.MjData(m)
+        self.control_dt = m.opt.timestep * self.frame_skip
+        self.prefixes = [compose.hull_prefix(i, n) for i in range(n)]
+
+        J, A, G, S = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR,
+                      mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_SITE)
+        hull_joints = [[_id(m, J, p + j) for j in HULL_JOINTS] for p in self.prefixes]
+        az_joints = [[_id(m, J, p + j) for j in AZIMUTH_JOINTS] for p in self.prefixes]
+        self.qpos_adr = np.array([[m.jnt_qposadr[j] for j in row] for row in hull_joints])
+        self.dof_adr = np.array([[m.jnt_dofadr[j] for j in row] for row in hull_joints])
+        self.az_qpos_adr = np.array([[m.jnt_qposadr[j] for j in row] for row in az_joints])
+        self.az_dof_adr = np.array([[m.jnt_dofadr[j] for j in row] for row in az_joints])
+        self.thrust_act = np.array([[_id(m, A, p + a) for a in THRUST_ACTUATORS] for p in self.prefixes])
+        self.slew_act = np.array([[_id(m, A, p + a) for a in SLEW_ACTUATORS] for p in self.prefixes])
+        all_act = np.concatenate([self.thrust_act, self.slew_act], axis=1)
+        if np.any(m.actuator_actnum[all_act] != 1):
+            raise ValueError("every thruster actuator must carry exactly one activation state")
+        self.thrust_actadr = m.actuator_actadr[self.thrust_act]
+        self.slew_actadr = m.actuator_actadr[self.slew_act]
+        self.slew_rate = m.actuator_ctrlrange[self.slew_act[0, 0], 1]  # rad/s
+        self.hull_geom = np.array([_id(m, G, p + "hull") for p in self.prefixes])
+        self.geom_hull = np.full(m.ngeom, -1, dtype=np.int64)
+        self.geom_hull[self.hull_geom] = np.arange(n)
+
+        self.obstacle_geoms = compose.obstacle_geom_ids(m)
+        if self.obstacle_geoms.size == 0:
+            raise ValueError("the harbour has no obstacle geoms")
+        self.obstacle_centre, self.obstacle_radius = compose.obstacle_bounding_circles(m, self.obstacle_geoms)
+        self.geom_is_obstacle = np.zeros(m.ngeom, dtype=bool)
+        self.geom_is_obstacle[self.obstacle_geoms] = True
+
+        berth = _id(m, S, "berth")
+        self.berth_xy = m.site_pos[berth, :2].copy()
+        quat = m.site_quat[berth]
+        self.berth_heading = math.atan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]),
+                                        1 - 2 * (quat[2] ** 2 + quat[3] ** 2))
+
+        self.hydro = hydrodynamics.install(
+            m, self.prefixes, current_speed=current_speed, current_direction=current_direction,
+            wind_speed=wind_speed, wind_direction=wind_direction)
+        self._fromto = np.zeros(6)
+        self.contact = np.zeros(n, dtype=bool)
+        self.set_state(np.arange(n), np.zeros((n, 6)))
+        self.refresh()
+
+    # ----------------------------------------------------------------- state
+    def set_state(self, hulls, states) -> None:
+        """Put hulls at rest states ``[x, y, ψ, u, v, r]`` (m, rad, body-frame m/s, rad/s).
+
+        Thrust lags, azimuth angles and their references restart at zero. Only the
+        given hulls' entries of qpos/qvel/act/ctrl (and the hydrodynamic memory) change.
+        """
+        hulls = np.atleast_1d(np.asarray(hulls, dtype=np.int64))
+        states = np.asarray(states, dtype=np.float64).reshape(len(hulls), 6)
+        d = self.data
+        x, y, psi, u, v, r = states.T
+        c, s = np.cos(psi), np.sin(psi)
+        qa, da = self.qpos_adr[hulls], self.dof_adr[hulls]
+        d.qpos[qa[:, 0]], d.qpos[qa[:, 1]], d.qpos[qa[:, 2]] = x, y, psi
+        d.qvel[da[:, 0]], d.qvel[da[:, 1]], d.qvel[da[:, 2]] = c * u - s * v, s * u + c * v, r
+        d.qacc[da] = 0.0
+        d.qpos[self.az_qpos_adr[hulls]] = 0.0
+        d.qvel[self.az_dof_adr[hulls]] = 0.0
+        d.qacc[self.az_dof_adr[hulls]] = 0.0
+        d.qacc_warmstart[da] = 0.0
+        d.qacc_warmstart[self.az_dof_adr[hulls]] = 0.0
+        d.act[self.thrust_actadr[hulls]] = 0.0
+        d.act[self.slew_actadr[hulls]] = 0.0
+        d.ctrl[self.thrust_act[hulls]] = 0.0
+        d.ctrl[self.slew_act[hulls]] = 0.0
+        self.hydro.reset(hulls)
+        self.contact[hulls] = False
+
+    def pose(self) -> np.ndarray:
+        """(n, 3) world pose [x, y, ψ] (m, m, rad, ψ wrapped)."""
+        p = self.data.qpos[self.qpos_adr].copy()
+        p[:, 2] = wrap_angle(p[:, 2])
+        return p
+
+    def body_velocity(self) -> np.ndarray:
+        """(n, 3) ν = [u, v, r] in the body frame (m/s, m/s, rad/s)."""
+        d = self.data
+        psi = d.qpos[self.qpos_adr[:, 2]]
+        qv = d.qvel[self.dof_adr]
+        c, s = np.cos(psi), np.sin(psi)
+        return np.stack([c * qv[:, 0] + s * qv[:, 1], -s * qv[:, 0] + c * qv[:, 1], qv[:, 2]], axis=1)
+
+    def thruster_state(self) -> np.ndarray:
+        """(n, 5) actual [f1, f2, f3 (N), α1, α2 (rad)] after lag and slew."""
+        d = self.data
+        f = d.act[self.thrust_actadr] * self.model.actuator_gear[self.thrust_act, 0]
+        alpha = d.qpos[self.az_qpos_adr]
+        return np.concatenate([f, alpha], axis=1)
+
+    # ------------------------------------------------------------- actuation
+    def command(self, commands: np.ndarray, hulls=None) -> None:
+        """Set physical commands [f1, f2, f3 (N), α1, α2 (rad)] for the next control step.
+
+        Thrust goes to the lagged thrust actuators (ctrl in kN). The azimuth angle
+        becomes a rate command for the slew-limited reference: the rate that reaches
+        the commanded angle at the end of the control step, clipped to ±slew rate.
+        """
+        d = self.data
+        idx = slice(None) if hulls is None else np.asarray(hulls)
+        commands = np.asarray(commands, dtype=np.float64).reshape(-1, 5)
+        thrust_act = self.thrust_act[idx]
+        d.ctrl[thrust_act] = commands[:, :3] / self.model.actuator_gear[thrust_act, 0]
+        ref = d.act[self.slew_actadr[idx]]
+        rate = (commands[:, 3:] - ref) / self.control_dt
+        d.ctrl[self.slew_act[idx]] = np.clip(rate, -self.slew_rate, self.slew_rate)
+
+    # -------------------------------------------------------------- stepping
+    def step(self) -> None:
+        """One control step: ``frame_skip`` physics substeps, then fresh kinematics/contacts.
+
+        ``self.contact[i]`` is True if hull i touched an obstacle at any substep.
+        """
+        m, d = self.model, self.data
+        self.contact[:] = False
+        for _ in range(self.frame_skip):
+            mujoco.mj_step(m, d)
+            if d.ncon:
+                self._mark_contacts()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Geom poses and contacts of the current state (no dynamics touched)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if d.ncon:
+            self._mark_contacts()
+
+    def _mark_contacts(self) -> None:
+        g = self.data.contact.geom[: self.data.ncon]
+        h1, h2 = self.geom_hull[g[:, 0]], self.geom_hull[g[:, 1]]
+        o1, o2 = self.geom_is_obstacle[g[:, 0]], self.geom_is_obstacle[g[:, 1]]
+        hit = np.concatenate([h1[o2 & (h1 >= 0)], h2[o1 & (h2 >= 0)]])
+        self.contact[hit] = True
+
+    # --------------------------------------------------------------- sensing
+    def nearest_obstacle(self, hulls=None) -> tuple[np.ndarray, np.ndarray]:
+        """Signed hull→obstacle distance d_o (m) and its nearest world point (n, 2).
+
+        MuJoCo's ``mj_geomDistance`` on each obstacle that could be nearest
+        (bounding-circle lower bound below the best found so far), nearest first.
+        Beyond ``sensor_range`` the distance saturates and the point is NaN.
+        """
+        m, d = self.model, self.data
+        hulls = np.arange(self.n) if hulls is None else np.atleast_1d(hulls)
+        centres = d.geom_xpos[self.hull_geom[hulls], :2]
+        gap = np.linalg.norm(centres[:, None, :] - self.obstacle_centre[None], axis=2)
+        lower = gap - self.obstacle_radius[None] - _HULL_RADIUS
+        order = np.argsort(lower, axis=1)
+        dist = np.full(len(hulls), self.sensor_range)
+        point = np.full((len(hulls), 2), np.nan)
+        fromto = self._fromto
+        obstacles = self.obstacle_geoms
+        for row, h in enumerate(hulls):
+            best = self.sensor_range
+            lw = lower[row]
+            hg = int(self.hull_geom[h])
+            for k in order[row]:
+                if lw[k] >= best:
+                    break
+                fromto[:] = 0.0
+                dk = mujoco.mj_geomDistance(m, d, hg, int(obstacles[k]), best, fromto)
+                if dk < best:
+                    best = dk
+                    point[row] = fromto[3:5]
+            dist[row] = best
+        return dist, point
+
+    def observe(self) -> dict[str, np.ndarray]:
+        """Everything the task and the observation need, per hull."""
+        pose = self.pose()
+        nu = self.body_velocity()
+        x, y, psi = pose.T
+        c, s = np.cos(psi), np.sin(psi)
+        dx, dy = self.berth_xy[0] - x, self.berth_xy[1] - y
+        d_o, p_o = self.nearest_obstacle()
+        bearing = np.arctan2(p_o[:, 1] - y, p_o[:, 0] - x) - psi
+        bearing = np.where(np.isnan(bearing), 0.0, wrap_angle(bearing))
+        obs = np.stack([
+            c * dx + s * dy,  # x̃: berth ahead (m)
+            -s * dx + c * dy,  # ỹ: berth to port (m)
+            wrap_angle(self.berth_heading - psi),  # ψ̃ (rad)
+            nu[:, 0], nu[:, 1], nu[:, 2],  # u, v (m/s), r (rad/s)
+            self.contact.astype(np.float64),  # l
+            d_o,  # d_o (m)
+            bearing,  # ψ̃_o (rad)
+        ], axis=1)
+        return {
+            "obs": obs,
+            "pose": pose,
+            "nu": nu,
+            "berth_distance": np.hypot(dx, dy),
+            "speed": np.hypot(nu[:, 0], nu[:, 1]),
+            "obstacle_point": p_o,
+        }
+
+    # ------------------------------------------------------------- starting
+    def sample_start(self, rng: np.random.Generator, hull: int, *, max_distance: float,
+                     min_distance: float, clearance: float, max_surge: float,
+                     max_sway: float, max_yaw_rate: float, max_tries: int = 10_000) -> np.ndarray:
+        """A random start [x, y, ψ, u, v, r] for one hull, drawn only from ``rng``.
+
+        Position area-uniform in the navigable water with ``min_distance`` ≤ d ≤
+        ``max_distance`` from the berth, heading uniform, velocities uniform in the
+        given ranges; rejected unless MuJoCo's distance from the hull to every
+        obstacle is at least ``clearance``. Leaves the hull placed at the start.
+        """
+        for _ in range(max_tries):
+            radius = math.sqrt(rng.uniform(min_distance**2, max_distance**2))
+            angle = rng.uniform(-math.pi, math.pi)
+            psi = rng.uniform(-math.pi, math.pi)
+            u = rng.uniform(0.0, max_surge)
+            v = rng.uniform(-max_sway, max_sway)
+            r = rng.uniform(-max_yaw_rate, max_yaw_rate)
+            x = self.berth_xy[0] + radius * math.cos(angle)
+            y = self.berth_xy[1] + radius * math.sin(angle)
+            if not self.harbour.is_navigable(np.array([x, y]), clearance=0.0):
+                continue
+            start = np.array([x, y, psi, u, v, r])
+            if self.start_clearance(hull, start) >= clearance:
+                return start
+        raise RuntimeError(f"no start found in {max_tries} draws: the harbour's water has no "
+                           f"point {min_distance}-{max_distance} m from the berth with "
+                           f"{clearance} m clearance")
+
+    def start_clearance(self, hull: int, start) -> float:
+        """Place ``hull`` at ``start`` and return its distance to the nearest obstacle (m)."""
+        self.set_state([hull], np.asarray(start, dtype=np.float64)[None])
+        mujoco.mj_kinematics(self.model, self.data)
+        dist, _ = self.nearest_obstacle([hull])
+        return float(dist[0])
+
+    def close(self) -> None:
+        hydro, self.hydro = getattr(self, "hydro", None), None
+        if hydro is not None:
+            hydro.uninstall()
+
+
+def action_to_command(action: np.ndarray) -> np.ndarray:
+    """Normalised action → physical command (N, rad); see ``vessel.action_to_command``."""
+    return vessel.action_to_command(action)

@@ -1,0 +1,251 @@
+"""AsvDocking-v0: the gymnasium contract, observations against MuJoCo's own queries, starts, outcomes."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import envs  # noqa: F401  (registers the ids)
+from envs import task as task_lib
+from envs.docking import AsvDockingEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = AsvDockingEnv()
+    yield e
+    e.close()
+
+
+def test_registered_ids_make_from_a_fresh_import():
+    for env_id in envs.VARIANTS:
+        e = gym.make(f"envs:{env_id}")
+        obs, info = e.reset(seed=0)
+        assert obs.shape == (9,) and obs.dtype == np.float32
+        assert info["outcome"] == "running"
+        e.close()
+
+
+def test_check_env_passes():
+    e = AsvDockingEnv()
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(e, skip_render_check=True)
+    e.close()
+
+
+def _rollout(env, seed, n_steps, action_seed=1):
+    rng = np.random.default_rng(action_seed)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    rewards = []
+    for _ in range(n_steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 5).astype(np.float32))
+        out.append(obs)
+        rewards.append(r)
+        if term or trunc:
+            break
+    return np.array(out), np.array(rewards)
+
+
+def test_same_seed_same_trajectory(env):
+    o1, r1 = _rollout(env, 123, 60)
+    o2, r2 = _rollout(env, 123, 60)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(r1, r2)
+    o3, _ = _rollout(env, 124, 5)
+    assert not np.allclose(o1[0], o3[0])
+
+
+def test_reward_terms_add_up(env):
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        _, reward, term, trunc, info = env.step(rng.uniform(-1, 1, 5))
+        terms = [info[f"reward_{k}"] for k in task_lib.REWARD_TERMS]
+        assert reward == pytest.approx(sum(terms), abs=1e-12)
+        if term or trunc:
+            break
+
+
+def test_progress_term_is_distance_decrease(env):
+    obs, info = env.reset(seed=11)
+    d0 = info["berth_distance"]
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert info["reward_progress"] == pytest.approx(env.task.c_progress * (d0 - info["berth_distance"]))
+
+
+def test_bad_actions_raise_and_out_of_range_is_clipped(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0, 0, 0, 0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(4))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((1, 5)))
+    start = env.episodes.starts[0].copy()
+    env.reset(options={"start": start})
+    o_big, *_ = env.step(np.array([5.0, -3.0, 2.0, 9.0, -9.0]))
+    env.reset(options={"start": start})
+    o_one, *_ = env.step(np.array([1.0, -1.0, 1.0, 1.0, -1.0]))
+    np.testing.assert_array_equal(o_big, o_one)
+
+
+def test_unknown_kwargs_and_options_raise():
+    with pytest.raises(TypeError, match="not_a_kwarg"):
+        AsvDockingEnv(not_a_kwarg=1)
+    with pytest.raises(ValueError, match="max_start_distance"):
+        AsvDockingEnv(max_start_distance=-5.0)
+    with pytest.raises(ValueError, match="render_mode"):
+        AsvDockingEnv(render_mode="human")
+    e = AsvDockingEnv()
+    with pytest.raises(ValueError, match="unknown reset options"):
+        e.reset(options={"begin": 1})
+    with pytest.raises(ValueError, match="shape"):
+        e.reset(options={"start": [1.0, 2.0]})
+    with pytest.raises(ValueError, match="overlaps"):
+        e.reset(options={"start": [*e.sim.obstacle_centre[0], 0.0, 0.0, 0.0, 0.0]})
+    e.close()
+
+
+def _mujoco_truth(sim):
+    """Observation quantities straight from MuJoCo's own queries, no pruning."""
+    m, d = sim.model, sim.data
+    hull_body = m.geom_bodyid[sim.hull_geom[0]]
+    cg = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sim.prefixes[0] + "cg")]
+    R = d.xmat[hull_body].reshape(3, 3)
+    berth = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "berth")]
+    rel = R.T @ (berth - cg)
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, hull_body, vel, 1)
+    best, best_point = np.inf, None
+    fromto = np.zeros(6)
+    for g in sim.obstacle_geoms:
+        dist = mujoco.mj_geomDistance(m, d, int(sim.hull_geom[0]), int(g), 1e4, fromto)
+        if dist < best:
+            best, best_point = dist, fromto[3:5].copy()
+    heading = math.atan2(R[1, 0], R[0, 0])
+    bearing = math.atan2(best_point[1] - cg[1], best_point[0] - cg[0]) - heading
+    return rel[:2], vel[3:5], vel[2], best, (bearing + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_observation_matches_mujoco_queries(env):
+    rng = np.random.default_rng(3)
+    obs, _ = env.reset(seed=21)
+    for k in range(30):
+        if k % 10 == 0:
+            rel, uv, r, d_o, bearing = _mujoco_truth(env.sim)
+            np.testing.assert_allclose(obs[:2], rel, atol=1e-3)
+            np.testing.assert_allclose(obs[3:5], uv, atol=1e-5)
+            assert obs[5] == pytest.approx(r, abs=1e-6)
+            assert obs[7] == pytest.approx(d_o, abs=1e-3)
+            assert obs[8] == pytest.approx(bearing, abs=1e-4)
+        obs, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 5))
+        assert not (term or trunc)
+
+
+def test_random_starts_never_overlap_and_stay_in_range():
+    e = AsvDockingEnv()
+    sim = e.sim
+    fromto = np.zeros(6)
+    distances = []
+    for seed in range(2000):
+        obs, info = e.reset(seed=seed)
+        start = info["start"]
+        radius = math.dist(start[:2], sim.berth_xy)
+        assert e.config.min_start_distance - 1e-9 <= radius <= e.config.max_start_distance + 1e-9
+        assert sim.harbour.is_navigable(start[:2], clearance=0.0)
+        nearest = min(mujoco.mj_geomDistance(sim.model, sim.data, int(sim.hull_geom[0]), int(g), 1e4, fromto)
+                      for g in sim.obstacle_geoms)
+        assert nearest >= e.config.start_clearance - 1e-6
+        assert sim.data.ncon == 0 and obs[6] == 0.0
+        distances.append(radius)
+    # starts come from all over the disc, not one corner
+    assert np.percentile(distances, 90) > 250.0
+    e.close()
+
+
+def test_reset_to_given_start(env):
+    start = env.episodes.starts[0].copy()
+    start[2] = 0.3
+    start[3:] = [1.0, 0.1, 0.005]
+    obs, info = env.reset(options={"start": {"x": start[0], "y": start[1], "psi": 0.3, "u": 1.0, "v": 0.1, "r": 0.005}})
+    np.testing.assert_allclose(env.sim.pose()[0], start[:3], atol=1e-12)
+    np.testing.assert_allclose(obs[3:6], [1.0, 0.1, 0.005], atol=1e-6)
+
+
+def test_timeout_outcome():
+    e = AsvDockingEnv(max_episode_steps=3)
+    e.reset(seed=0)
+    for _ in range(3):
+        _, _, term, trunc, info = e.step(np.zeros(5))
+    assert trunc and not term and info["outcome"] == "timeout"
+    with pytest.raises(RuntimeError, match="reset"):
+        e.step(np.zeros(5))
+    e.close()
+
+
+def test_docked_outcome_at_the_berth(env):
+    x, y = env.sim.berth_xy
+    env.reset(options={"start": [x, y, env.sim.berth_heading, 0.0, 0.0, 0.0]})
+    _, reward, term, _, info = env.step(np.zeros(5))
+    assert term and info["outcome"] == "docked"
+    assert info["reward_terminal"] == env.task.r_docked
+
+
+def test_crash_sets_contact_flag():
+    e = AsvDockingEnv(max_episode_steps=600)
+    sim = e.sim
+    # Head straight for the nearest obstacle point at full ahead.
+    obs, info = e.reset(seed=3)
+    start = info["start"].copy()
+    d, p = sim.nearest_obstacle()
+    start[2] = math.atan2(p[0, 1] - start[1], p[0, 0] - start[0])
+    start[3:] = [3.0, 0.0, 0.0]
+    obs, _ = e.reset(options={"start": start})
+    info = {}
+    for _ in range(600):
+        obs, reward, term, trunc, info = e.step(np.array([1.0, 1.0, 0.0, 0.0, 0.0]))
+        if term or trunc:
+            break
+    assert info["outcome"] == "crashed", info["outcome"]
+    assert obs[6] == 1.0 and obs[7] < 0.5
+    assert info["reward_terminal"] == e.task.r_crashed
+    e.close()
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**31 - 1), scale=st.floats(0.0, 5.0))
+def test_random_actions_never_give_nan(env, seed, scale):
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    for _ in range(120):
+        obs, reward, term, trunc, info = env.step(rng.normal(0, scale, 5))
+        assert np.all(np.isfinite(obs)) and math.isfinite(reward)
+        assert env.observation_space.contains(obs) or obs[6] == 1.0
+        if term or trunc:
+            env.reset(seed=int(rng.integers(1 << 30)))
+
+
+def _osmesa_available() -> bool:
+    import ctypes.util
+
+    return os.environ.get("MUJOCO_GL") != "osmesa" or ctypes.util.find_library("OSMesa") is not None
+
+
+@pytest.mark.skipif(not _osmesa_available() and not os.environ.get("CI"),
+                    reason="libOSMesa not installed (scripts/install.sh installs it; CI must not skip)")
+def test_rgb_array_render_headless():
+    e = AsvDockingEnv(render_mode="rgb_array", width=160, height=120)
+    e.reset(seed=0)
+    img = e.render()
+    assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+    assert img.std() > 1.0  # not a blank frame
+    e.close()

@@ -65,9 +65,13 @@ VESSEL_XML = XML_DIR / "vessel.xml"
 
 OBSTACLE_RGBA = (0.62, 0.58, 0.52, 1.0)  # concrete-grey quay
 WATER_RGBA = (0.16, 0.36, 0.52, 1.0)
+QUAY_SPECULAR = 0.05  # matte concrete; MuJoCo's default 0.5 washes the map out
+WATER_SPECULAR = 0.2
+SUN_DIFFUSE = (0.55, 0.55, 0.55)  # plus MuJoCo's headlight (0.4 diffuse, 0.1 ambient)
+SKY_DIFFUSE = (0.2, 0.2, 0.22)
 MAX_HULLS = 4096
 MAP_FOVY = 45.0  # deg, perspective; MuJoCo 4.0 rejects orthographic extents > 180
-MAP_ASPECT = 4.0 / 3.0  # the default 640×480 offscreen buffer
+MAP_ASPECT = 1.0  # fit the bounds in any image at least as wide as tall (the env renders 480×480)
 # Chase camera: trackcom keeps a fixed world-frame offset from the hull's CoM.
 FOLLOW_POS = (0.0, -70.0, 70.0)  # m, south of and above the hull
 FOLLOW_XYAXES = (1.0, 0.0, 0.0, 0.0, 1.0, 1.0)  # looks north and 45° down
@@ -152,6 +156,12 @@ def add_harbour(spec: mujoco.MjSpec, harbour: Harbour | str = "trondheim", *, li
         cls.geom.condim = 3
         cls.geom.rgba = list(OBSTACLE_RGBA)
         cls.geom.group = 0
+    if not any(mat.name == "harbour_quay" for mat in spec.materials):
+        spec.add_material(name="harbour_quay", rgba=list(OBSTACLE_RGBA), specular=QUAY_SPECULAR,
+                          shininess=0.1)
+        spec.add_material(name="harbour_water", rgba=list(WATER_RGBA), specular=WATER_SPECULAR,
+                          shininess=0.3)
+    cls.geom.material = "harbour_quay"
     body = spec.worldbody.add_body(name="harbour")
     for k in range(len(h.pieces)):
         spec.add_mesh(name=f"obstacle_{k}", uservert=_prism_vertices(h, k).ravel().tolist())
@@ -159,7 +169,7 @@ def add_harbour(spec: mujoco.MjSpec, harbour: Harbour | str = "trondheim", *, li
                       meshname=f"obstacle_{k}")
     pos, size = _water_plane(h)
     body.add_geom(name="water", type=mujoco.mjtGeom.mjGEOM_PLANE, pos=list(pos), size=list(size),
-                  contype=0, conaffinity=0, rgba=list(WATER_RGBA), group=1)
+                  contype=0, conaffinity=0, material="harbour_water", group=1)
     b = h.berth
     body.add_site(name="berth", pos=[b.x, b.y, 0.0], quat=list(_yaw_quat(b.psi)),
                   size=[2.0, 0.0, 0.0], rgba=[1.0, 0.85, 0.0, 1.0])
@@ -167,10 +177,10 @@ def add_harbour(spec: mujoco.MjSpec, harbour: Harbour | str = "trondheim", *, li
         spec.worldbody.add_camera(name="map", pos=list(_map_camera_pos(h)), fovy=MAP_FOVY)
     if lights:
         sun = spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 2000.0], dir=list(_sun_dir()),
-                                       diffuse=[0.8, 0.8, 0.8], castshadow=False)
+                                       diffuse=list(SUN_DIFFUSE), specular=[0.1, 0.1, 0.1], castshadow=False)
         sun.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
         sky = spec.worldbody.add_light(name="sky", pos=[0.0, 0.0, 2000.0], dir=[0.0, 0.0, -1.0],
-                                       diffuse=[0.3, 0.3, 0.35], castshadow=False)
+                                       diffuse=list(SKY_DIFFUSE), specular=[0.0, 0.0, 0.0], castshadow=False)
         sky.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     for name, data in _numerics(h):
         spec.add_numeric(name=name, data=[float(x) for x in data])
@@ -393,11 +403,13 @@ def harbour_mjcf(harbour: Harbour | str = "trondheim") -> str:
         f'<mujoco model="harbour_{h.name}">',
         "  <default>",
         '    <default class="obstacle">',
-        f'      <geom contype="0" conaffinity="1" condim="3" group="0" rgba="{_fs(OBSTACLE_RGBA)}"/>',
+        f'      <geom contype="0" conaffinity="1" condim="3" group="0" material="harbour_quay"/>',
         "    </default>",
         "  </default>",
         "",
         "  <asset>",
+        f'    <material name="harbour_quay" rgba="{_fs(OBSTACLE_RGBA)}" specular="{_f(QUAY_SPECULAR)}" shininess="0.1"/>',
+        f'    <material name="harbour_water" rgba="{_fs(WATER_RGBA)}" specular="{_f(WATER_SPECULAR)}" shininess="0.3"/>',
     ]
     for p in h.pieces:
         lines.append(f'    <!-- obstacle_{p.index}: {p.obstacle} ({p.kind}), bounding circle '
@@ -409,15 +421,17 @@ def harbour_mjcf(harbour: Harbour | str = "trondheim") -> str:
         "",
         "  <worldbody>",
         f'    <camera name="map" pos="{_fs(_map_camera_pos(h))}" fovy="{_f(MAP_FOVY)}"/>',
-        f'    <light name="sun" type="directional" pos="0 0 2000" dir="{_fs(_sun_dir())}" diffuse="0.8 0.8 0.8" castshadow="false"/>',
-        '    <light name="sky" type="directional" pos="0 0 2000" dir="0 0 -1" diffuse="0.3 0.3 0.35" castshadow="false"/>',
+        f'    <light name="sun" type="directional" pos="0 0 2000" dir="{_fs(_sun_dir())}" diffuse="{_fs(SUN_DIFFUSE)}" '
+        'specular="0.1 0.1 0.1" castshadow="false"/>',
+        f'    <light name="sky" type="directional" pos="0 0 2000" dir="0 0 -1" diffuse="{_fs(SKY_DIFFUSE)}" '
+        'specular="0 0 0" castshadow="false"/>',
         '    <body name="harbour">',
     ]
     for p in h.pieces:
         lines.append(f'      <geom name="obstacle_{p.index}" class="obstacle" type="mesh" mesh="obstacle_{p.index}"/>')
     lines += [
         f'      <geom name="water" type="plane" pos="{_fs(pos)}" size="{_fs(size)}" contype="0" conaffinity="0" '
-        f'rgba="{_fs(WATER_RGBA)}" group="1"/>',
+        'material="harbour_water" group="1"/>',
         f'      <!-- berth {b.name}: {b.note} -->',
         f'      <site name="berth" pos="{_fs((b.x, b.y, 0.0))}" quat="{_fs(_yaw_quat(b.psi))}" size="2" rgba="1 0.85 0 1"/>',
         "    </body>",

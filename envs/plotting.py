@@ -78,7 +78,8 @@ def plot_harbour(harbour: Harbour | str = "trondheim", ax: plt.Axes | None = Non
             zorder=6, label=f"berth {b.name} (ψ = {math.degrees(b.psi):.0f}°)")
     if show_labels:
         for label, lx, ly in h.landmarks:
-            ax.text(lx, ly, label, fontsize=8, color="0.25", ha="center", va="center", style="italic", zorder=2)
+            ax.text(lx, ly, label, fontsize=8, color="0.25", ha="center", va="center", style="italic", zorder=2,
+                    clip_on=True)
     pad = 0.02 * max(xmax - xmin, ymax - ymin)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)

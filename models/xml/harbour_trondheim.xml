@@ -4,11 +4,13 @@
 <mujoco model="harbour_trondheim">
   <default>
     <default class="obstacle">
-      <geom contype="0" conaffinity="1" condim="3" group="0" rgba="0.62 0.58 0.52 1"/>
+      <geom contype="0" conaffinity="1" condim="3" group="0" material="harbour_quay"/>
     </default>
   </default>
 
   <asset>
+    <material name="harbour_quay" rgba="0.62 0.58 0.52 1" specular="0.05" shininess="0.1"/>
+    <material name="harbour_water" rgba="0.16 0.36 0.52 1" specular="0.2" shininess="0.3"/>
     <!-- obstacle_0: ila_skansen (land), bounding circle (-515.0, -130.0) r 251.2 m -->
     <mesh name="obstacle_0" vertex="-700 40 -3 -700 -300 -3 -330 -300 -3 -560 -30 -3 -700 40 3 -700 -300 3 -330 -300 3 -560 -30 3"/>
     <!-- obstacle_1: ila_skansen (land), bounding circle (-348.9, -172.5) r 128.9 m -->
@@ -36,9 +38,9 @@
   </asset>
 
   <worldbody>
-    <camera name="map" pos="50 130 1425.9" fovy="45"/>
-    <light name="sun" type="directional" pos="0 0 2000" dir="0.282216 0.188144 -0.940721" diffuse="0.8 0.8 0.8" castshadow="false"/>
-    <light name="sky" type="directional" pos="0 0 2000" dir="0 0 -1" diffuse="0.3 0.3 0.35" castshadow="false"/>
+    <camera name="map" pos="50 130 1901.2" fovy="45"/>
+    <light name="sun" type="directional" pos="0 0 2000" dir="0.282216 0.188144 -0.940721" diffuse="0.55 0.55 0.55" specular="0.1 0.1 0.1" castshadow="false"/>
+    <light name="sky" type="directional" pos="0 0 2000" dir="0 0 -1" diffuse="0.2 0.2 0.22" specular="0 0 0" castshadow="false"/>
     <body name="harbour">
       <geom name="obstacle_0" class="obstacle" type="mesh" mesh="obstacle_0"/>
       <geom name="obstacle_1" class="obstacle" type="mesh" mesh="obstacle_1"/>
@@ -52,7 +54,7 @@
       <geom name="obstacle_9" class="obstacle" type="mesh" mesh="obstacle_9"/>
       <geom name="obstacle_10" class="obstacle" type="mesh" mesh="obstacle_10"/>
       <geom name="obstacle_11" class="obstacle" type="mesh" mesh="obstacle_11"/>
-      <geom name="water" type="plane" pos="50 130 0" size="750 430 10" contype="0" conaffinity="0" rgba="0.16 0.36 0.52 1" group="1"/>
+      <geom name="water" type="plane" pos="50 130 0" size="750 430 10" contype="0" conaffinity="0" material="harbour_water" group="1"/>
       <!-- berth brattorkaia: Brattørkaia main quay face (y = -5.5 m) between Pir 1 and Pir 2, bow east, quay to starboard -->
       <site name="berth" pos="0 0 0" quat="1 0 0 0" size="2" rgba="1 0.85 0 1"/>
     </body>

@@ -33,6 +33,7 @@ collide and hull-hull and quay-quay pairs never do.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
@@ -54,6 +55,7 @@ __all__ = [
     "add_harbour",
     "build_spec",
     "build_scene",
+    "compile_spec",
     "obstacle_geom_ids",
     "harbour_mjcf",
     "scene_mjcf",
@@ -223,12 +225,43 @@ def _check_pair(name: str, value: Any) -> list[float]:
     return v
 
 
+_CALLBACKS = ("passive", "control", "contactfilter", "sensor", "time", "act_dyn", "act_gain", "act_bias")
+
+
+@contextlib.contextmanager
+def _callbacks_suspended():
+    """Clear MuJoCo's process-global callbacks while compiling.
+
+    Measured with mujoco 4.0.1: with any Python ``mjcb_passive`` set (even
+    ``lambda m, d: None``), ``MjSpec.compile()`` and ``MjModel.from_xml_*`` fail
+    with "engine error: Python exception raised" (compilation runs the
+    callback on a model Python cannot wrap). A live env's hydrodynamics
+    callback would otherwise break every later build.
+    """
+    saved = {n: getattr(mujoco, f"get_mjcb_{n}")() for n in _CALLBACKS}
+    try:
+        for n, cb in saved.items():
+            if cb is not None:
+                getattr(mujoco, f"set_mjcb_{n}")(None)
+        yield
+    finally:
+        for n, cb in saved.items():
+            if cb is not None:
+                getattr(mujoco, f"set_mjcb_{n}")(cb)
+
+
+def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """``spec.compile()`` with global callbacks suspended (see :func:`_callbacks_suspended`)."""
+    with _callbacks_suspended():
+        return spec.compile()
+
+
 def _combine_home_keys(spec: mujoco.MjSpec, n: int) -> None:
     """Merge the per-copy 'hull<i>/home' keyframes into one 'home'."""
     keys = {k.name: k for k in spec.keys}
     if not all(f"hull{i}/home" in keys for i in range(n)):
         return
-    model = spec.compile()
+    model = compile_spec(spec)
     qpos = model.qpos0.copy()
     qvel = np.zeros(model.nv)
     ctrl = np.zeros(model.nu)
@@ -327,7 +360,7 @@ def build_scene(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs
 
     Raises ValueError (never TypeError) for unknown arguments or bad values.
     """
-    return build_spec(harbour, n_hulls, **kwargs).compile()
+    return compile_spec(build_spec(harbour, n_hulls, **kwargs))
 
 
 def obstacle_geom_ids(model: mujoco.MjModel) -> np.ndarray:

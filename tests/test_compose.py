@@ -241,3 +241,21 @@ def test_combined_home_key_keeps_each_copy_home(tmp_path):
         got = [key.qpos[m.jnt_qposadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, p + j)]]
                for j in ("x", "y", "yaw", "port_azimuth", "starboard_azimuth")]
         np.testing.assert_allclose(got, [10, 20, 0.5, 0.1, -0.1])
+
+
+def test_build_works_while_a_python_callback_is_installed():
+    """A live env's mjcb_passive must not break later builds (MuJoCo 4.0.1 pitfall)."""
+    calls = []
+
+    def cb(m, d):
+        calls.append(1)
+
+    mujoco.set_mjcb_passive(cb)
+    try:
+        m = compose.build_scene(n_hulls=2)
+        assert mujoco.get_mjcb_passive() is cb  # restored after compiling
+        d = mujoco.MjData(m)
+        mujoco.mj_step(m, d)
+        assert calls  # and still active for stepping
+    finally:
+        mujoco.set_mjcb_passive(None)

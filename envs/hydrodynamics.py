@@ -1,0 +1,574 @@
+"""Hydrodynamics of the 3-DOF hull: pure force functions and the MuJoCo callback that applies them.
+
+Model (Fossen, Handbook of Marine Craft Hydrodynamics and Motion Control,
+2011 ch. 6-7; 2021 §10.1 wind, §10.3 current), body frame ν = [u, v, r]:
+
+    M_RB ν̇ + C_RB(ν)ν + M_A ν̇_r + C_A(ν_r)ν_r + D(ν_r)ν_r = τ_thrust + τ_wind,
+    η̇ = R(ψ)ν,   ν_r = ν - ν_c,   ν_c = [R(ψ)ᵀV_c, 0],   ν̇_c = [r v_c, -r u_c, 0]
+
+(constant irrotational current V_c in the world frame: its body-frame
+components rotate, hence ν̇_c ≠ 0). Frames: body x forward, y to port, z up.
+The 180° rotation about x from Fossen's frame flips v, r, Y and N together, so
+M_A, C_A and D keep Fossen's coefficients and formulas unchanged (see
+``vessel``).
+
+Who owns which term in the MuJoCo model (``models/xml/vessel.xml``):
+
+* MuJoCo owns M_RB and C_RB(ν)ν (the hull is a rigid body on world-frame
+  slides x, y and hinge yaw); they are never added here.
+* Armature owns the isotropic part of M_A: a = max(-X_u̇, -Y_v̇) on both slides
+  and -N_ṙ on yaw. Isotropic armature on world slides is rotation invariant:
+  a·Ẍ_world equals, in the body frame, diag(a, a)(ν̇_r + S(r)ν_r), i.e. the
+  isotropic mass *with* its Coriolis share [-a v_r r, a u_r r] (and, V_c being
+  constant, with the current already accounted for). The yaw armature has no
+  Coriolis share in 3 DOF (A66 never enters C_A(ν)ν).
+* This module's ``mjcb_passive`` callback owns the rest, added to
+  ``qfrc_passive`` every physics step: the anisotropic remainder
+  ΔM = M_A - diag(a, a, A_yaw) times ν̇_r, its Coriolis share, D(ν_r)ν_r,
+  the current (through ν_r and ν̇_c) and wind. With d11 = A11 - a,
+  d22 = A22 - a, d26 = A26 the remainder's velocity terms are
+  ΔM(-S(r)ν_r) + ΔC(ν_r)ν_r = [(d11-d22) r v_r - d26 r², (d11-d22) u_r r, (d22-d11) u_r v_r].
+
+The remainder's acceleration term is solved exactly, not lagged: with F the
+hull's other generalized forces (actuators via ``mj_fwdActuation`` called in
+the callback, qfrc_applied, MuJoCo's own passive forces) and f_v the velocity
+terms above, MuJoCo's hull block M_mj = diag(m+a, m+a, I_z+A_yaw) satisfies
+M_mj w = T F + F_cb, with w = Tᵀ-rotated q̈; requiring (M_mj + ΔM) w = TᵀF + f_v
+gives F_cb = K f_v + (K - I) TᵀF with the constant K = M_mj (M_RB + M_A)⁻¹.
+This is Fossen's equation to round-off at every state, has no history (a
+state fully determines the next step; reset needs no memory), and costs one
+3x3 product. Not included in F: contact (constraint) forces, unknown when the
+callback runs, and ``xfrc_applied``: during a contact the remainder reacts
+as if the contact force were absent (the hull then has mass 819 t instead of
+490 t in surge for the contact impulse only). A lagged-qacc scheme
+(F_cb = -ΔM q̈_prev) would also be stable here (surge iteration factor 0.40,
+sway-yaw |λ| = 0.06) but lags a step on every thrust change and depends on
+the call history.
+
+Two ways to apply it (same arithmetic, same trajectories, tested):
+
+* ``applier.step(data, nstep)``: ``mj_step1``, add the forces to
+  ``qfrc_passive``, ``mj_step2`` (identical to ``mj_step`` for Euler/implicit
+  integrators). No global state at all; this is what the envs should use.
+* ``applier.install()`` / ``install(model, prefixes, data=d)``: register in a
+  process-global ``mjcb_passive`` registry, then step with plain ``mj_step``
+  (viewers, dm_control physics). MuJoCo's callbacks are process-global, so one
+  dispatcher is installed for all models: it looks the model up by address and
+  runs that model's applier on the bound MjData (``bind(data)``); other models
+  are left alone, so several envs in one process do not disturb each other.
+  The dispatcher is a ctypes function pointer, not a Python callable: with a
+  Python callable set, every later model compilation in the process fails
+  ("engine error: Python exception raised", measured with mujoco 4.0.1: the
+  bindings cannot wrap the temporary model mj_setConst steps). An unbound
+  MjData of a registered model gets no hydrodynamics and a RuntimeWarning.
+  ``uninstall()`` (or leaving the ``with`` block) removes the applier; the
+  dispatcher goes with the last one. Installing over a foreign mjcb_passive
+  raises. ``mujoco.rollout`` cannot run either path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import threading
+import warnings
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from .vessel import GUNNERUS, VesselParams
+
+HULL_JOINTS = ("x", "y", "yaw")
+
+
+# ------------------------------------------------------------ pure functions
+def rotation(psi):
+    """R(ψ) (…, 3, 3): body → world for [x, y, ψ] (Fossen 2011 eq. 7.2)."""
+    psi = np.asarray(psi, dtype=np.float64)
+    c, s = np.cos(psi), np.sin(psi)
+    z, o = np.zeros_like(psi), np.ones_like(psi)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def coriolis_rigid_body(nu, p: VesselParams = GUNNERUS):
+    """C_RB(ν)ν (…, 3) [N, N, N m], left-hand side (x_g = 0; MuJoCo owns this term)."""
+    nu = np.asarray(nu, dtype=np.float64)
+    u, v, r = nu[..., 0], nu[..., 1], nu[..., 2]
+    m, xg = p.rigid_body.mass, p.rigid_body.x_g
+    return np.stack([-m * (v + xg * r) * r, m * u * r, m * xg * u * r], -1)
+
+
+def coriolis_added_mass(nu_r, p: VesselParams = GUNNERUS):
+    """C_A(ν_r)ν_r (…, 3) [N, N, N m], left-hand side (Fossen 2011 ch. 6, 3-DOF form).
+
+    From Kirchhoff's equations with T_A = ½ν_rᵀM_Aν_r: X = -(A22 v + A26 r) r,
+    Y = A11 u r, N = (A22 - A11) u v + A26 u r (the Munk moment).
+    """
+    nu_r = np.asarray(nu_r, dtype=np.float64)
+    u, v, r = nu_r[..., 0], nu_r[..., 1], nu_r[..., 2]
+    MA = p.added_mass.matrix()
+    a11, a22, a26 = MA[0, 0], MA[1, 1], MA[1, 2]
+    return np.stack([-(a22 * v + a26 * r) * r, a11 * u * r, (a22 - a11) * u * v + a26 * u * r], -1)
+
+
+def damping_matrix(nu_r, p: VesselParams = GUNNERUS):
+    """D(ν_r) (…, 3, 3): linear + quadratic, ν·D(ν)ν ≥ 0 for all ν (see ``vessel.Damping``)."""
+    nu_r = np.asarray(nu_r, dtype=np.float64)
+    q = p.damping
+    au, av, ar = np.abs(nu_r[..., 0]), np.abs(nu_r[..., 1]), np.abs(nu_r[..., 2])
+    z = np.zeros_like(au)
+    return -np.stack([
+        np.stack([q.X_u + q.X_uu * au, z, z], -1),
+        np.stack([z, q.Y_v + q.Y_vv * av + q.Y_uv * au, q.Y_ur * au], -1),
+        np.stack([z, q.N_uv * au, q.N_r + q.N_rr * ar + q.N_ur * au], -1)], -2)
+
+
+def damping(nu_r, p: VesselParams = GUNNERUS):
+    """D(ν_r)ν_r (…, 3) [N, N, N m], left-hand side (the force on the hull is its negative)."""
+    nu_r = np.asarray(nu_r, dtype=np.float64)
+    q = p.damping
+    u, v, r = nu_r[..., 0], nu_r[..., 1], nu_r[..., 2]
+    au = np.abs(u)
+    return -np.stack([
+        (q.X_u + q.X_uu * au) * u,
+        (q.Y_v + q.Y_vv * np.abs(v)) * v + au * (q.Y_uv * v + q.Y_ur * r),
+        (q.N_r + q.N_rr * np.abs(r)) * r + au * (q.N_uv * v + q.N_ur * r)], -1)
+
+
+def current_world(speed, direction):
+    """V_c (…, 2) world m/s from speed (m/s) and the direction it flows TOWARDS (rad, CCW from east)."""
+    speed, direction = np.asarray(speed, dtype=np.float64), np.asarray(direction, dtype=np.float64)
+    return np.stack([speed * np.cos(direction), speed * np.sin(direction)], -1)
+
+
+def current_body(psi, r, speed, direction):
+    """(ν_c, ν̇_c), each (…, 3): the constant world current seen in the body frame (Fossen 2021 §10.3).
+
+    ν_c = [R(ψ)ᵀV_c, 0]; since V_c is constant, ν̇_c = -S(r)ν_c = [r v_c, -r u_c, 0].
+    """
+    vc = current_world(speed, direction)
+    psi, r = np.asarray(psi, dtype=np.float64), np.asarray(r, dtype=np.float64)
+    c, s = np.cos(psi), np.sin(psi)
+    uc, vcb = c * vc[..., 0] + s * vc[..., 1], -s * vc[..., 0] + c * vc[..., 1]
+    z = np.zeros_like(uc)
+    return np.stack([uc, vcb, z], -1), np.stack([r * vcb, -r * uc, z], -1)
+
+
+def wind_force(nu, psi, speed, direction, p: VesselParams = GUNNERUS):
+    """τ_wind (…, 3) [N, N, N m] on the hull (Fossen 2021 §10.1, simple coefficient model).
+
+    Wind blows TOWARDS ``direction`` (rad, CCW from east) at ``speed`` (m/s). With
+    [u_rw, v_rw] = ν - R(ψ)ᵀV_w (the hull's velocity relative to the air), V_rw its
+    norm and γ = atan2(v_rw, u_rw): X = -q c_x A_F cos γ, Y = -q c_y A_L sin γ,
+    N = -q c_n A_L L_oa sin 2γ, q = ½ρ_a V_rw² (Fossen's C_X = -c_x cos γ_rw,
+    C_Y = c_y sin γ_rw, C_N = c_n sin 2γ_rw with γ_rw = -γ in his y-starboard frame).
+    Zero wind speed gives exactly zero (the hull's own air drag is then neglected).
+    """
+    nu = np.asarray(nu, dtype=np.float64)
+    psi, speed = np.asarray(psi, dtype=np.float64), np.asarray(speed, dtype=np.float64)
+    w = p.wind
+    vw = current_world(speed, direction)
+    c, s = np.cos(psi), np.sin(psi)
+    urw = nu[..., 0] - (c * vw[..., 0] + s * vw[..., 1])
+    vrw = nu[..., 1] - (-s * vw[..., 0] + c * vw[..., 1])
+    V = np.hypot(urw, vrw)
+    half_rho = 0.5 * p.environment.rho_air
+    on = (speed != 0.0)
+    return on[..., None] * np.stack([-half_rho * w.c_x * w.frontal_area * V * urw,
+                                     -half_rho * w.c_y * w.lateral_area * V * vrw,
+                                     -2.0 * half_rho * w.c_n * w.lateral_area * w.length_oa * urw * vrw], -1)
+
+
+def thruster_force(f, alpha, p: VesselParams = GUNNERUS):
+    """τ_thrust (…, 3) [N, N, N m] from thrusts f = [f1, f2, f3] (N) and azimuth angles α = [α1, α2] (rad).
+
+    Azimuth i at (x_a, y_i) pushes f_i (cos α_i, sin α_i); the tunnel at (x_b, 0) pushes
+    f3 along +y (to port). N = Σ x F_y - y F_x.
+    """
+    f, alpha = np.asarray(f, dtype=np.float64), np.asarray(alpha, dtype=np.float64)
+    t = p.thrusters
+    fx1, fy1 = f[..., 0] * np.cos(alpha[..., 0]), f[..., 0] * np.sin(alpha[..., 0])
+    fx2, fy2 = f[..., 1] * np.cos(alpha[..., 1]), f[..., 1] * np.sin(alpha[..., 1])
+    f3 = f[..., 2]
+    n = (t.azimuth_x * (fy1 + fy2) - t.port_azimuth_y * fx1 - t.starboard_azimuth_y * fx2 + t.bow_x * f3)
+    return np.stack([fx1 + fx2, fy1 + fy2 + f3, n], -1)
+
+
+def kinetic_energy(nu, p: VesselParams = GUNNERUS):
+    """½νᵀMν (J), M = M_RB + M_A."""
+    nu = np.asarray(nu, dtype=np.float64)
+    return 0.5 * np.einsum("...i,ij,...j->...", nu, p.mass_matrix(), nu)
+
+
+def body_acceleration(nu, psi, tau, p: VesselParams = GUNNERUS, current_speed=0.0, current_direction=0.0,
+                      wind_speed=0.0, wind_direction=0.0):
+    """ν̇ (…, 3) from Fossen's equation above, given τ_thrust (…, 3). Reference use (tests, analysis)."""
+    nu = np.asarray(nu, dtype=np.float64)
+    nu_c, nu_c_dot = current_body(psi, nu[..., 2], current_speed, current_direction)
+    nu_r = nu - nu_c
+    rhs = (np.asarray(tau, dtype=np.float64) + wind_force(nu, psi, wind_speed, wind_direction, p)
+           - coriolis_rigid_body(nu, p) - coriolis_added_mass(nu_r, p) - damping(nu_r, p)
+           + nu_c_dot @ p.added_mass.matrix().T)
+    return np.linalg.solve(p.mass_matrix(), rhs[..., None])[..., 0]
+
+
+# ------------------------------------------------------------ the applier
+@dataclass(frozen=True)
+class HullIndex:
+    """Addresses of one hull's joints x, y, yaw in qpos and qvel."""
+
+    qpos: tuple[int, int, int]
+    dof: tuple[int, int, int]
+
+
+def hull_index(model: mujoco.MjModel, prefix: str = "") -> HullIndex:
+    """Find joints ``prefix + x|y|yaw`` (e.g. prefix "hull3/") and return their addresses."""
+    ids = []
+    for j in HULL_JOINTS:
+        i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, prefix + j)
+        if i < 0:
+            raise ValueError(f"model has no joint named {prefix + j!r} (hull prefix {prefix!r})")
+        ids.append(i)
+    types = [model.jnt_type[i] for i in ids]
+    want = [mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE]
+    if types != want:
+        raise ValueError(f"hull {prefix!r}: joints x, y, yaw must be slide, slide, hinge")
+    return HullIndex(tuple(int(model.jnt_qposadr[i]) for i in ids), tuple(int(model.jnt_dofadr[i]) for i in ids))
+
+
+class HullHydrodynamics:
+    """Applies the callback-owned terms to N hulls of one MjModel (vectorised; fast scalar path for N = 1).
+
+    ``prefixes``: the joint-name prefix of each hull ("" for vessel.xml alone). Per-hull
+    disturbances: ``set_disturbance`` (current and wind, speed m/s and the direction they
+    move towards, rad CCW from east). Construct, then ``install()`` (or use ``install``).
+    """
+
+    def __init__(self, model: mujoco.MjModel, prefixes=("",), params: VesselParams = GUNNERUS, *,
+                 current_speed=0.0, current_direction=0.0, wind_speed=0.0, wind_direction=0.0,
+                 force_vectorised: bool = False):
+        if isinstance(prefixes, str):
+            prefixes = (prefixes,)
+        prefixes = list(prefixes)
+        if not prefixes:
+            raise ValueError("need at least one hull prefix")
+        self.model = model
+        self.params = params
+        self.prefixes = prefixes
+        self.n = n = len(prefixes)
+        idx = [hull_index(model, p) for p in prefixes]
+        self.qpos_adr = np.array([h.qpos for h in idx], dtype=np.int64)
+        self.dof_adr = np.array([h.dof for h in idx], dtype=np.int64)
+        self.psi_adr = self.qpos_adr[:, 2].copy()
+        self._check_model()
+        self._scalar = (n == 1) and not force_vectorised
+        self._cur = np.zeros((n, 2))
+        self._wind = np.zeros((n, 2))
+        self._wind_on = np.zeros(n, dtype=bool)
+        self.set_disturbance(current_speed=current_speed, current_direction=current_direction,
+                             wind_speed=wind_speed, wind_direction=wind_direction)
+        self._installed = False
+        self._datas: dict[int, mujoco.MjData] = {}
+        self._warned = False
+
+    # -- model consistency and the constant matrices
+    def _check_model(self) -> None:
+        m, p = self.model, self.params
+        arm = m.dof_armature[self.dof_adr]  # (n, 3)
+        if not np.all(arm[:, 0] == arm[:, 1]):
+            raise ValueError("armature on slides x and y must be equal (isotropic added mass), got "
+                             f"{arm[:, :2].tolist()}")
+        if np.ptp(arm, axis=0).max() > 0:
+            raise ValueError("all hulls of one model must carry the same armature")
+        # MuJoCo's hull block at qpos0 (diagonal; invariant in ψ when the COM is on the yaw axis).
+        M0 = m.dof_M0[self.dof_adr]
+        d = mujoco.MjData(m)
+        mujoco.mj_fwdPosition(m, d)
+        Mfull_cols = []
+        for i in range(self.n):
+            for k in range(3):
+                e = np.zeros(m.nv)
+                e[self.dof_adr[i, k]] = 1.0
+                out = np.zeros(m.nv)
+                mujoco.mj_mulM(m, d, out, e)
+                Mfull_cols.append(out[self.dof_adr[i]])
+        blocks = np.array(Mfull_cols).reshape(self.n, 3, 3)
+        off = blocks - np.einsum("ni,ij->nij", M0, np.eye(3))
+        if np.abs(off).max() > 1e-6 * M0.max():
+            raise ValueError("hull mass matrix block must be diagonal (centre of mass on the yaw axis, x_g = 0)")
+        if np.ptp(M0, axis=0).max() > 1e-9 * M0.max():
+            raise ValueError("all hulls of one model must have the same inertia")
+        a, a_yaw = float(arm[0, 0]), float(arm[0, 2])
+        m_rb, iz_rb = float(M0[0, 0] - a), float(M0[0, 2] - a_yaw)
+        MA = p.added_mass.matrix()
+        M_mj = np.diag([m_rb + a, m_rb + a, iz_rb + a_yaw])
+        M_total = np.diag([m_rb, m_rb, iz_rb]) + MA
+        self.armature = (a, a, a_yaw)
+        self.rigid_mass, self.rigid_inertia = m_rb, iz_rb
+        self.delta_M = MA - np.diag([a, a, a_yaw])  # anisotropic remainder ΔM
+        self.K = M_mj @ np.linalg.inv(M_total)
+        self.K_minus_I = self.K - np.eye(3)
+        dm = self.delta_M
+        self._c_uv = float(dm[0, 0] - dm[1, 1])  # d11 - d22 = A11 - A22
+        self._d26 = float(dm[1, 2])
+
+    # -- disturbances
+    def set_disturbance(self, *, current_speed=None, current_direction=None, wind_speed=None,
+                        wind_direction=None, hulls=None) -> None:
+        """Set current and/or wind (speed m/s ≥ 0, direction of travel rad) for all or some hulls.
+
+        A quantity not given keeps its value; giving a speed without a direction
+        keeps the previous direction (and vice versa).
+        """
+        sel = slice(None) if hulls is None else np.atleast_1d(np.asarray(hulls, dtype=np.int64))
+        for name, arr, sp, di in (("current", self._cur, current_speed, current_direction),
+                                  ("wind", self._wind, wind_speed, wind_direction)):
+            if sp is None and di is None:
+                continue
+            old = arr[sel]
+            old_sp, old_di = np.hypot(old[..., 0], old[..., 1]), np.arctan2(old[..., 1], old[..., 0])
+            sp = old_sp if sp is None else np.asarray(sp, dtype=np.float64)
+            di = old_di if di is None else np.asarray(di, dtype=np.float64)
+            if not (np.all(np.isfinite(sp)) and np.all(np.isfinite(di))):
+                raise ValueError(f"{name} speed and direction must be finite, got {sp}, {di}")
+            if np.any(sp < 0):
+                raise ValueError(f"{name} speed must be >= 0 m/s (use the direction to reverse it), got {sp}")
+            arr[sel] = current_world(sp, di)
+        self._wind_on = np.hypot(self._wind[:, 0], self._wind[:, 1]) > 0
+        self._build_scalar()
+
+    def reset(self, hulls=None) -> None:
+        """Nothing to forget: the callback has no memory (exact acceleration solve). Kept for the env API."""
+
+    # -- stepping without global state (recommended)
+    def step(self, data: mujoco.MjData, nstep: int = 1) -> None:
+        """``nstep`` physics steps of ``data`` with the hydrodynamics: mj_step1, forces, mj_step2."""
+        if self._installed:
+            raise RuntimeError("this applier is installed as mjcb_passive: step with mujoco.mj_step "
+                               "(or uninstall it first), else the forces would be applied twice")
+        m = self.model
+        step1, step2, cb = mujoco.mj_step1, mujoco.mj_step2, self.callback
+        for _ in range(nstep):
+            step1(m, data)
+            cb(m, data)
+            step2(m, data)
+
+    # -- installation as mjcb_passive
+    def bind(self, data: mujoco.MjData) -> "HullHydrodynamics":
+        """Let the mjcb_passive dispatcher apply the forces when ``data`` is stepped."""
+        self._datas[data._address] = data
+        return self
+
+    def unbind(self, data: mujoco.MjData) -> None:
+        self._datas.pop(data._address, None)
+
+    def install(self, data: mujoco.MjData | None = None) -> "HullHydrodynamics":
+        if data is not None:
+            self.bind(data)
+        _REGISTRY.add(self)
+        self._installed = True
+        return self
+
+    def uninstall(self) -> None:
+        if self._installed:
+            _REGISTRY.remove(self)
+            self._installed = False
+
+    @property
+    def installed(self) -> bool:
+        return self._installed
+
+    def __enter__(self):
+        return self.install()
+
+    def __exit__(self, *exc):
+        self.uninstall()
+
+    def _from_dispatch(self, data_address: int) -> None:
+        d = self._datas.get(data_address)
+        if d is None:
+            if not self._warned:
+                self._warned = True
+                warnings.warn("an MjData not bound to this model's hydrodynamics applier was stepped: no "
+                              "hydrodynamic forces applied (call applier.bind(data))", RuntimeWarning, 2)
+            return
+        self.callback(self.model, d)
+
+    # -- the forces
+    def __call__(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        """mjcb_passive body: add the callback-owned generalized forces to d.qfrc_passive."""
+        self.callback(m, d)
+
+    def _vector_callback(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
+        mujoco.mj_fwdActuation(m, d)  # qfrc_actuator of the current state (MuJoCo recomputes it after us)
+        d.qfrc_passive[self.dof_adr] += self.generalized_force(d)
+
+    def generalized_force(self, d: mujoco.MjData) -> np.ndarray:
+        """(n, 3) callback force on [x, y, yaw] of each hull (world frame). Needs d.qfrc_actuator current."""
+        q, p = self.params.damping, self.params
+        da = self.dof_adr
+        psi = d.qpos[self.psi_adr]
+        qv = d.qvel[da]
+        F = d.qfrc_actuator[da] + d.qfrc_applied[da] + d.qfrc_passive[da]
+        c, s = np.cos(psi), np.sin(psi)
+        u = c * qv[:, 0] + s * qv[:, 1]
+        v = -s * qv[:, 0] + c * qv[:, 1]
+        r = qv[:, 2]
+        ur = u - (c * self._cur[:, 0] + s * self._cur[:, 1])
+        vr = v - (-s * self._cur[:, 0] + c * self._cur[:, 1])
+        au = np.abs(ur)
+        cuv, d26 = self._c_uv, self._d26
+        # f_v = -(remainder velocity terms) - D(ν_r)ν_r (+ wind), body frame
+        fx = -(cuv * r * vr - d26 * r * r) + (q.X_u + q.X_uu * au) * ur
+        fy = -(cuv * ur * r) + (q.Y_v + q.Y_vv * np.abs(vr)) * vr + au * (q.Y_uv * vr + q.Y_ur * r)
+        fn = (cuv * ur * vr) + (q.N_r + q.N_rr * np.abs(r)) * r + au * (q.N_uv * vr + q.N_ur * r)
+        fv = np.stack([fx, fy, fn], 1)
+        if self._wind_on.any():
+            fv += wind_force(np.stack([u, v, r], 1), psi, np.hypot(self._wind[:, 0], self._wind[:, 1]),
+                             np.arctan2(self._wind[:, 1], self._wind[:, 0]), p)
+        Fb = np.stack([c * F[:, 0] + s * F[:, 1], -s * F[:, 0] + c * F[:, 1], F[:, 2]], 1)
+        out_b = fv @ self.K.T + Fb @ self.K_minus_I.T
+        return np.stack([c * out_b[:, 0] - s * out_b[:, 1], s * out_b[:, 0] + c * out_b[:, 1], out_b[:, 2]], 1)
+
+    def _build_scalar(self) -> None:
+        """Compile the N = 1 path: a closure over plain floats (the math module, no numpy temporaries).
+
+        Same arithmetic as ``generalized_force``; STACK.md: ~3 µs with math vs ~6.5 µs with small
+        numpy arrays. Rebuilt whenever the disturbance changes.
+        """
+        q = self.params.damping
+        Xu, Xuu, Yv, Yvv, Yuv, Yur = q.X_u, q.X_uu, q.Y_v, q.Y_vv, q.Y_uv, q.Y_ur
+        Nr, Nrr, Nuv, Nur = q.N_r, q.N_rr, q.N_uv, q.N_ur
+        ix, iy, ir = (int(i) for i in self.dof_adr[0])
+        ipsi = int(self.psi_adr[0])
+        cuv, d26 = self._c_uv, self._d26
+        cx, cy = (float(x) for x in self._cur[0])
+        wx, wy = (float(x) for x in self._wind[0])
+        wind_on = bool(self._wind_on[0])
+        w, half_rho = self.params.wind, 0.5 * self.params.environment.rho_air
+        kx, ky, kn = (half_rho * w.c_x * w.frontal_area, half_rho * w.c_y * w.lateral_area,
+                      2.0 * half_rho * w.c_n * w.lateral_area * w.length_oa)
+        (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = self.K.tolist()
+        (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self.K_minus_I.tolist()
+        cos, sin, hypot = math.cos, math.sin, math.hypot
+
+        def apply(d) -> None:
+            qv = d.qvel.tolist()
+            fa = d.qfrc_actuator.tolist()
+            fq = d.qfrc_applied.tolist()
+            fp_arr = d.qfrc_passive
+            fp = fp_arr.tolist()
+            psi = d.qpos[ipsi]
+            c, s = cos(psi), sin(psi)
+            qx, qy, r = qv[ix], qv[iy], qv[ir]
+            Fx, Fy, Fn = fa[ix] + fq[ix] + fp[ix], fa[iy] + fq[iy] + fp[iy], fa[ir] + fq[ir] + fp[ir]
+            u, v = c * qx + s * qy, c * qy - s * qx
+            ur, vr = u - (c * cx + s * cy), v - (c * cy - s * cx)
+            au = abs(ur)
+            fx = d26 * r * r - cuv * r * vr + (Xu + Xuu * au) * ur
+            fy = (Yv + Yvv * abs(vr)) * vr + au * (Yuv * vr + Yur * r) - cuv * ur * r
+            fn = cuv * ur * vr + (Nr + Nrr * abs(r)) * r + au * (Nuv * vr + Nur * r)
+            if wind_on:
+                urw, vrw = u - (c * wx + s * wy), v - (c * wy - s * wx)
+                V = hypot(urw, vrw)
+                fx -= kx * V * urw
+                fy -= ky * V * vrw
+                fn -= kn * urw * vrw
+            bx, by = c * Fx + s * Fy, c * Fy - s * Fx
+            ox = k00 * fx + k01 * fy + k02 * fn + l00 * bx + l01 * by + l02 * Fn
+            oy = k10 * fx + k11 * fy + k12 * fn + l10 * bx + l11 * by + l12 * Fn
+            on = k20 * fx + k21 * fy + k22 * fn + l20 * bx + l21 * by + l22 * Fn
+            fp_arr[ix] = fp[ix] + c * ox - s * oy
+            fp_arr[iy] = fp[iy] + s * ox + c * oy
+            fp_arr[ir] = fp[ir] + on
+
+        fwd_actuation = mujoco.mj_fwdActuation
+
+        def callback(m, d) -> None:
+            fwd_actuation(m, d)  # qfrc_actuator of the current state (MuJoCo recomputes it after us)
+            apply(d)
+
+        self._apply_scalar = apply
+        self.callback = callback if self._scalar else self._vector_callback
+
+
+_CALLBACK_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)
+
+
+class _Registry:
+    """Process-global mjcb_passive dispatch to the applier of each model (keyed by model address).
+
+    The dispatcher is a ctypes function pointer receiving raw mjModel*/mjData* addresses
+    (see the module docstring for why not a Python callable).
+    """
+
+    def __init__(self):
+        self._by_model: dict[int, HullHydrodynamics] = {}
+        self._lock = threading.Lock()
+        self._trampoline = _CALLBACK_TYPE(self._dispatch)
+
+    def _is_ours(self, cb) -> bool:
+        if cb is None:
+            return False
+        if cb is self._trampoline:
+            return True
+        try:
+            return ctypes.cast(cb, ctypes.c_void_p).value == ctypes.cast(self._trampoline, ctypes.c_void_p).value
+        except (TypeError, ctypes.ArgumentError):
+            return False
+
+    def add(self, applier: HullHydrodynamics) -> None:
+        key = applier.model._address
+        with self._lock:
+            other = self._by_model.get(key)
+            if other is not None and other is not applier:
+                raise ValueError("this MjModel already has a hydrodynamics applier installed; "
+                                 "uninstall it first (one applier per model, covering all its hulls)")
+            current = mujoco.get_mjcb_passive()
+            if not self._by_model:
+                if current is not None and not self._is_ours(current):
+                    raise ValueError(f"another mjcb_passive is set ({current!r}); clear it with "
+                                     "mujoco.set_mjcb_passive(None) or use applier.step(data) instead")
+                mujoco.set_mjcb_passive(self._trampoline)
+            self._by_model[key] = applier
+
+    def remove(self, applier: HullHydrodynamics) -> None:
+        with self._lock:
+            key = applier.model._address
+            if self._by_model.get(key) is applier:
+                del self._by_model[key]
+            if not self._by_model and self._is_ours(mujoco.get_mjcb_passive()):
+                mujoco.set_mjcb_passive(None)
+
+    def get(self, model: mujoco.MjModel):
+        return self._by_model.get(model._address)
+
+    def __len__(self):
+        return len(self._by_model)
+
+    def _dispatch(self, model_address, data_address):
+        h = self._by_model.get(model_address)
+        if h is not None:
+            h._from_dispatch(data_address)
+
+
+_REGISTRY = _Registry()
+
+
+def install(model: mujoco.MjModel, prefixes=("",), params: VesselParams = GUNNERUS, *,
+            data: mujoco.MjData | None = None, **disturbance) -> HullHydrodynamics:
+    """Build the applier for ``model``'s hulls (joint prefixes), register it as mjcb_passive for
+    ``data`` (more MjData: ``.bind``), and return it. Then step with ``mujoco.mj_step``.
+
+    ``disturbance``: current_speed, current_direction, wind_speed, wind_direction
+    (m/s; rad CCW from east, the direction of travel), scalars or one per hull.
+    Call ``.uninstall()`` when the model is discarded. Without global state: build
+    ``HullHydrodynamics(model, prefixes, ...)`` and use its ``step(data, nstep)``.
+    """
+    return HullHydrodynamics(model, prefixes, params, **disturbance).install(data)
+
+
+def installed(model: mujoco.MjModel):
+    """The applier registered for ``model``, or None."""
+    return _REGISTRY.get(model)

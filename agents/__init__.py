@@ -1,1 +1,35 @@
-"""TorchRL PPO agent for AsvDocking (see issue 4)."""
+"""TorchRL PPO agent for AsvDocking (issue 4).
+
+* ``agents.load_policy(path)`` → ``Policy``: the deterministic policy tanh(μ) with the
+  observation normalisation baked in; ``policy(obs)`` NumPy (B, 9) → (B, 5) in [-1, 1],
+  ``policy.module`` the same as a torch module, ``policy.info`` its provenance.
+* ``agents.train.main(argv)``: training (``dockbench train``), see ``agents.train``.
+* ``agents.evaluate``: deterministic evaluation on seeded starts.
+* ``agents.AsvDockingTorchEnv``: the batched env as a native TorchRL env.
+* ``agents.DEFAULT_POLICY``: the policy shipped in the repository.
+
+Importing ``agents`` sets ``OMP_WAIT_POLICY=PASSIVE`` (unless set) before torch is
+imported: with 2 cores shared, torch's default busy-waiting collapses (STACK.md).
+"""
+
+import os as _os
+from pathlib import Path as _Path
+
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+DEFAULT_POLICY = _Path(__file__).resolve().parent / "trained" / "policy.pt"
+
+__all__ = ["load_policy", "Policy", "TrainConfig", "AsvDockingTorchEnv", "DEFAULT_POLICY"]
+
+
+def __getattr__(name):  # lazy: ``import agents`` stays cheap and does not import torch
+    if name in ("load_policy", "Policy"):
+        from . import policy
+        return getattr(policy, name)
+    if name == "TrainConfig":
+        from .config import TrainConfig
+        return TrainConfig
+    if name == "AsvDockingTorchEnv":
+        from .torchrl_env import AsvDockingTorchEnv
+        return AsvDockingTorchEnv
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")

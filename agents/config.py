@@ -1,0 +1,251 @@
+"""One typed, grouped configuration for PPO training, saved resolved (JSON) with every run.
+
+Groups: ``env``, ``collector``, ``optim``, ``loss``, ``logging``, ``checkpoint`` and a
+top-level ``seed`` (the only seed: Python, NumPy, torch and the vessels' start
+generators all derive from it, see ``agents.train.seed_everything``).
+
+Overrides on the command line are ``group.field=value`` (value parsed as JSON,
+else taken as a string), e.g. ``optim.lr=1e-4 env.num_envs=32``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass
+class EnvConfig:
+    """Which environment and how many vessels step together in the batched env."""
+
+    env_id: str = "AsvDocking-v0"
+    num_envs: int = 32  # vessels in one MuJoCo model (AsvDockingVectorEnv)
+    kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
+    task: dict = field(default_factory=dict)  # DockingTask overrides (reward weights), passed as task=DockingTask(**task)
+    obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
+    obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
+    # Curriculum on the start distance: max_start_distance grows linearly from
+    # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
+    # curriculum_frames; 0 disables it.
+    curriculum_frames: int = 0
+    curriculum_start_distance: float = 100.0
+
+
+@dataclass
+class CollectorConfig:
+    frames_per_batch: int = 4096  # = num_envs x steps per vessel per batch
+    total_frames: int = 6_000_000
+    threads: int = 1  # torch threads while collecting (env + policy inference)
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 3e-4
+    anneal_lr: bool = True  # linear decay to 0 over total_frames
+    eps: float = 1e-5  # Adam epsilon
+    max_grad_norm: float = 0.5
+    epochs: int = 5  # passes over each batch
+    minibatch_size: int = 1024
+    threads: int = 2  # torch threads while optimising
+    # bf16 autocast for the learner's matmuls (AMX/AVX-512-BF16 CPUs: ~2x faster updates);
+    # network outputs are cast back to fp32 before log-probs and losses. Collection,
+    # evaluation and the exported policy stay fp32.
+    autocast_bf16: bool = False
+
+
+@dataclass
+class LossConfig:
+    gamma: float = 0.995
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.0  # 0 disables ClipPPOLoss's (Monte-Carlo) entropy bonus
+    critic_coeff: float = 0.5
+    loss_critic_type: str = "l2"
+    normalize_advantage: bool = True
+    init_log_std: float = -0.5  # state-independent log std of the Gaussian before the tanh
+    hidden: int = 400  # actor 9 -> hidden -> hidden -> 5 and critic 9 -> hidden -> hidden -> 1 (paper §II-B)
+
+
+@dataclass
+class LoggingConfig:
+    eval_every_frames: int = 200_000
+    eval_episodes: int = 64  # fixed starts, drawn once from eval_seed
+    eval_seed: int = 2024
+    tensorboard: bool = True
+    progress_bar: bool = True
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints at deterministic frame counts; see ``agents.checkpoint`` for what is restored."""
+
+    every_frames: int = 204_800  # a few minutes at ~1-3k frames/s on 2 cores
+    keep: int = 3  # periodic checkpoints kept on disk (the newest are kept)
+
+
+@dataclass
+class TrainConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    seed: int = 0
+
+    def validate(self) -> "TrainConfig":
+        """Raise ValueError naming the field and its allowed range."""
+        def need(cond: bool, name: str, allowed: str) -> None:
+            if not cond:
+                raise ValueError(f"config {name} = {_get(self, name)!r} is invalid; allowed: {allowed}")
+
+        c = self
+        need(c.env.num_envs >= 1, "env.num_envs", "integer >= 1")
+        need(c.collector.frames_per_batch >= c.env.num_envs and c.collector.frames_per_batch % c.env.num_envs == 0,
+             "collector.frames_per_batch", f"a positive multiple of env.num_envs ({c.env.num_envs})")
+        need(c.collector.total_frames >= c.collector.frames_per_batch, "collector.total_frames",
+             f">= collector.frames_per_batch ({c.collector.frames_per_batch})")
+        need(c.collector.threads >= 1, "collector.threads", "integer >= 1")
+        need(c.optim.threads >= 1, "optim.threads", "integer >= 1")
+        need(c.optim.lr > 0 and math.isfinite(c.optim.lr), "optim.lr", "finite > 0")
+        need(c.optim.epochs >= 1, "optim.epochs", "integer >= 1")
+        need(1 <= c.optim.minibatch_size <= c.collector.frames_per_batch, "optim.minibatch_size",
+             f"1..collector.frames_per_batch ({c.collector.frames_per_batch})")
+        need(c.optim.max_grad_norm > 0, "optim.max_grad_norm", "> 0")
+        need(0 < c.loss.gamma <= 1, "loss.gamma", "(0, 1]")
+        need(0 <= c.loss.lmbda <= 1, "loss.lmbda", "[0, 1]")
+        need(0 < c.loss.clip_epsilon < 1, "loss.clip_epsilon", "(0, 1)")
+        need(c.loss.entropy_coeff >= 0, "loss.entropy_coeff", ">= 0")
+        need(c.loss.loss_critic_type in ("l1", "l2", "smooth_l1"), "loss.loss_critic_type", "l1, l2, smooth_l1")
+        need(c.loss.hidden >= 1, "loss.hidden", "integer >= 1")
+        need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
+        need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
+        need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")
+        need(c.env.curriculum_start_distance > 0, "env.curriculum_start_distance", "> 0 m")
+        need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
+        need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
+        need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")
+        need(c.checkpoint.keep >= 1, "checkpoint.keep", "integer >= 1")
+        import envs
+
+        need(c.env.env_id in envs.VARIANTS, "env.env_id", str(sorted(envs.VARIANTS)))
+        return self
+
+    # ------------------------------------------------------------ (de)serialise
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        """Strict: an unknown group or field is a ValueError naming the allowed ones."""
+        return _from_dict(cls, data, "config")
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2) + "\n"
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrainConfig":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"config file {path} is not valid JSON: {exc}") from None
+        return cls.from_dict(data)
+
+    def override(self, assignments: list[str]) -> "TrainConfig":
+        """Apply ``group.field=value`` strings (JSON values; dict fields merge)."""
+        data = self.to_dict()
+        for item in assignments:
+            if "=" not in item:
+                raise ValueError(f"override {item!r} must look like group.field=value (e.g. optim.lr=1e-4)")
+            key, raw = item.split("=", 1)
+            try:
+                value = json.loads(raw)
+            except json.JSONDecodeError:
+                value = raw
+            parts = key.split(".")
+            node = data
+            for p in parts[:-1]:
+                if not isinstance(node, dict) or p not in node:
+                    raise ValueError(f"override {item!r}: no config group {p!r}; groups: {sorted(data)}")
+                node = node[p]
+            last = parts[-1]
+            if not isinstance(node, dict) or last not in node:
+                allowed = sorted(node) if isinstance(node, dict) else []
+                raise ValueError(f"override {item!r}: unknown field {last!r}; allowed: {allowed}")
+            if isinstance(node[last], dict) and isinstance(value, dict):
+                node[last] = {**node[last], **value}
+            else:
+                node[last] = value
+        return TrainConfig.from_dict(data)
+
+
+def quick_config() -> TrainConfig:
+    """A few thousand frames end to end (CI smoke test, ``--quick``)."""
+    c = TrainConfig()
+    c.env.num_envs = 8
+    c.env.kwargs = {"max_episode_steps": 200}
+    c.env.obs_norm_steps = 16
+    c.collector.frames_per_batch = 512
+    c.collector.total_frames = 2048
+    c.optim.epochs = 2
+    c.optim.minibatch_size = 256
+    c.logging.eval_every_frames = 1024
+    c.logging.eval_episodes = 4
+    c.logging.progress_bar = False
+    c.checkpoint.every_frames = 1024
+    return c
+
+
+def _get(cfg, dotted: str):
+    for p in dotted.split("."):
+        cfg = getattr(cfg, p)
+    return cfg
+
+
+def _from_dict(cls, data, where: str):
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a JSON object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"{where}: unknown fields {unknown}; allowed: {names}")
+    kwargs = {}
+    for name in names:
+        if name not in data:
+            continue
+        tp, value = hints[name], data[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _from_dict(tp, value, f"{where}.{name}")
+            continue
+        kwargs[name] = _coerce(tp, value, f"{where}.{name}")
+    return cls(**kwargs)
+
+
+def _coerce(tp, value, where: str):
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            raise ValueError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where} must be a string, got {value!r}")
+        return value
+    if tp is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{where} must be an object, got {value!r}")
+        return dict(value)
+    return value

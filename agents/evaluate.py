@@ -1,0 +1,135 @@
+"""Deterministic evaluation on fixed starts: docking success, crash and timeout rates.
+
+Start k of ``draw_starts(env_id, n, seed)`` is exactly the start that
+``gymnasium.make(env_id).reset(seed=seed + k)`` draws (the batched env seeds
+vessel i with ``seed + i``), so a recorded (env_id, seed, n) names the starts.
+
+Usage: ``python -m agents.evaluate POLICY.pt --episodes 1000 --seed 100000 [--out FILE.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from .torchrl_env import make_vec_env
+
+OUTCOMES = ("docked", "crashed", "timeout")
+
+
+def draw_starts(env_id: str, n: int, seed: int, kwargs: dict | None = None, task: dict | None = None,
+                chunk: int = 100) -> np.ndarray:
+    """(n, 6) starts [x, y, ψ, u, v, r]; start k is the single env's draw with ``seed + k``."""
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    out = []
+    for lo in range(0, n, chunk):
+        m = min(chunk, n - lo)
+        vec = make_vec_env(m, env_id, kwargs, task, autoreset_mode=AutoresetMode.DISABLED)
+        _, info = vec.reset(seed=int(seed) + lo)
+        out.append(np.asarray(info["start"], dtype=np.float64).copy())
+        vec.close()
+    return np.concatenate(out)
+
+
+class Evaluator:
+    """Runs a NumPy policy (B, 9) → (B, 5) from fixed starts until every vessel's first episode ends."""
+
+    def __init__(self, env_id: str, starts: np.ndarray, kwargs: dict | None = None, task: dict | None = None,
+                 batch: int = 64):
+        self.env_id, self.kwargs, self.task = env_id, dict(kwargs or {}), dict(task or {})
+        self.starts = np.asarray(starts, dtype=np.float64)
+        if self.starts.ndim != 2 or self.starts.shape[1] != 6:
+            raise ValueError(f"starts must have shape (n, 6), got {self.starts.shape}")
+        self.batch = int(min(batch, len(self.starts)))
+        self._vecs: dict[int, object] = {}
+
+    def _vec(self, m: int):
+        if m not in self._vecs:
+            self._vecs[m] = make_vec_env(m, self.env_id, self.kwargs, self.task,
+                                         autoreset_mode=AutoresetMode.NEXT_STEP)
+        return self._vecs[m]
+
+    def run(self, policy: Callable[[np.ndarray], np.ndarray]) -> dict:
+        t0 = time.perf_counter()
+        outcomes, returns, lengths = [], [], []
+        for lo in range(0, len(self.starts), self.batch):
+            chunk = self.starts[lo:lo + self.batch]
+            m = len(chunk)
+            vec = self._vec(m)
+            obs, _ = vec.reset(options={"starts": list(chunk)})
+            done = np.zeros(m, dtype=bool)
+            ret, length = np.zeros(m), np.zeros(m, dtype=np.int64)
+            outcome = np.full(m, "running", dtype=object)
+            while not done.all():
+                obs, reward, terminated, truncated, info = vec.step(policy(obs))
+                live = ~done
+                ret[live] += reward[live]
+                length[live] += 1
+                ended = (terminated | truncated) & live
+                outcome[ended] = info["outcome"][ended]
+                done |= ended
+            outcomes.extend(outcome.tolist())
+            returns.extend(ret.tolist())
+            lengths.extend(length.tolist())
+        outcomes_arr = np.array(outcomes)
+        n = len(outcomes)
+        rates = {f"{o}_rate": float(np.mean(outcomes_arr == o)) for o in OUTCOMES}
+        return {
+            "episodes": n,
+            "success_rate": rates["docked_rate"],
+            "crash_rate": rates["crashed_rate"],
+            "timeout_rate": rates["timeout_rate"],
+            "mean_return": float(np.mean(returns)),
+            "mean_length": float(np.mean(lengths)),
+            "wall_s": time.perf_counter() - t0,
+            "outcomes": outcomes,
+            "returns": [round(r, 4) for r in returns],
+            "lengths": [int(x) for x in lengths],
+        }
+
+    def close(self) -> None:
+        for vec in self._vecs.values():
+            vec.close()
+        self._vecs.clear()
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench._results import provenance, write_json
+
+    from .policy import load_policy
+
+    p = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("policy")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=100_000)
+    p.add_argument("--env", default=None, help="env id (default: the policy file's)")
+    p.add_argument("--batch", type=int, default=100)
+    p.add_argument("--out", default=None, help="JSON file for the result")
+    args = p.parse_args(argv)
+    policy = load_policy(args.policy)
+    env_id = args.env or policy.info["env_id"]
+    cfg = policy.info.get("config", {}).get("env", {})
+    kwargs, task = cfg.get("kwargs", {}), cfg.get("task", {})
+    kwargs = {k: v for k, v in kwargs.items() if k != "max_start_distance"} if cfg.get("curriculum_frames") else kwargs
+    starts = draw_starts(env_id, args.episodes, args.seed, kwargs, task)
+    ev = Evaluator(env_id, starts, kwargs, task, batch=args.batch)
+    res = ev.run(policy)
+    ev.close()
+    summary = {k: v for k, v in res.items() if k not in ("outcomes", "returns", "lengths")}
+    print(json.dumps({"policy": args.policy, "env_id": env_id, "seed": args.seed, **summary}, indent=2))
+    if args.out:
+        write_json(args.out, {**provenance(), "policy": args.policy, "policy_frames": policy.info.get("frames"),
+                              "env_id": env_id, "seed": args.seed, "starts_rule": "start k = reset(seed=seed+k)",
+                              **res, "starts": starts.tolist()})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

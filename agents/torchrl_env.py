@@ -1,0 +1,127 @@
+"""A native TorchRL env around the batched AsvDocking env (N vessels, one MuJoCo model).
+
+Why not ``GymWrapper``: it rejects gymnasium 1.x vector envs unless autoreset is
+DISABLED and costs ~158 µs a step against 63 µs raw (STACK.md). This class calls
+``AsvDockingVectorEnv`` (autoreset DISABLED) directly: batch_size ``[N]``, partial
+resets through TorchRL's ``"_reset"`` mask → ``reset(options={"reset_mask": ...})``.
+
+Keys: ``observation`` (N, 9) float32 (paper eq. 2), ``action`` (N, 5) in [-1, 1]
+(paper eq. 1), ``reward`` (N, 1), ``done``/``terminated``/``truncated`` (N, 1) and
+``outcome`` (N, 1) int64: 0 running, 1 docked, 2 crashed, 3 timeout (incl. left the
+area), the codes of ``envs.task``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+import envs
+from envs import task as task_lib
+
+_OUTCOME_CODE = {name: code for code, name in enumerate(task_lib.OUTCOME_NAMES)}
+
+
+def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | None = None,
+                 task: dict | None = None, autoreset_mode=AutoresetMode.DISABLED):
+    """The batched env with DockingConfig ``kwargs`` and DockingTask overrides ``task``."""
+    kwargs = dict(kwargs or {})
+    if task:
+        kwargs["task"] = task_lib.DockingTask(**task)
+    return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, **kwargs)
+
+
+class AsvDockingTorchEnv(EnvBase):
+    """``AsvDockingVectorEnv`` as a TorchRL ``EnvBase`` with batch_size ``[num_envs]``."""
+
+    batch_locked = True
+
+    def __init__(self, num_envs: int, env_id: str = "AsvDocking-v0", *, kwargs: dict | None = None,
+                 task: dict | None = None, device: str = "cpu"):
+        super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
+        self.env_id = env_id
+        self.vec = make_vec_env(num_envs, env_id, kwargs, task)
+        n = self.vec.num_envs
+        space = self.vec.single_observation_space
+        low = torch.as_tensor(space.low).expand(n, 9).clone()
+        high = torch.as_tensor(space.high).expand(n, 9).clone()
+        self.observation_spec = Composite(
+            observation=Bounded(low, high, shape=(n, 9), dtype=torch.float32, device=device),
+            outcome=Categorical(len(task_lib.OUTCOME_NAMES), shape=(n, 1), dtype=torch.int64, device=device),
+            shape=(n,), device=device)
+        self.action_spec = Bounded(-1.0, 1.0, shape=(n, 5), dtype=torch.float32, device=device)
+        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32, device=device)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(n, 1), dtype=torch.bool, device=device),
+            terminated=Categorical(2, shape=(n, 1), dtype=torch.bool, device=device),
+            truncated=Categorical(2, shape=(n, 1), dtype=torch.bool, device=device),
+            shape=(n,), device=device)
+        self._pending_seed: int | None = None
+        self._zeros_bool = torch.zeros(n, 1, dtype=torch.bool)
+        self._zeros_long = torch.zeros(n, 1, dtype=torch.int64)
+
+    @property
+    def num_envs(self) -> int:
+        return self.vec.num_envs
+
+    # ---------------------------------------------------------------- TorchRL API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n = self.num_envs
+        mask = np.ones(n, dtype=bool)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n).cpu().numpy().astype(bool)
+        seed, self._pending_seed = self._pending_seed, None
+        obs, _ = self.vec.reset(seed=seed, options={"reset_mask": mask})
+        return TensorDict({
+            "observation": torch.from_numpy(obs),
+            "outcome": self._zeros_long.clone(),
+            "done": self._zeros_bool.clone(),
+            "terminated": self._zeros_bool.clone(),
+            "truncated": self._zeros_bool.clone(),
+        }, batch_size=self.batch_size, device=self.device)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy()
+        obs, reward, terminated, truncated, info = self.vec.step(action)
+        outcome = np.fromiter((_OUTCOME_CODE[s] for s in info["outcome"]), dtype=np.int64, count=self.num_envs)
+        term = torch.from_numpy(terminated).view(-1, 1)
+        trunc = torch.from_numpy(truncated).view(-1, 1)
+        return TensorDict({
+            "observation": torch.from_numpy(obs),
+            "reward": torch.from_numpy(reward.astype(np.float32)).view(-1, 1),
+            "outcome": torch.from_numpy(outcome).view(-1, 1),
+            "done": term | trunc,
+            "terminated": term,
+            "truncated": trunc,
+        }, batch_size=self.batch_size, device=self.device)
+
+    def _set_seed(self, seed: int | None) -> None:
+        # Consumed by the next reset: vessel i's start generator is seeded seed + i.
+        self._pending_seed = None if seed is None else int(seed)
+
+    # ------------------------------------------------------- checkpointable state
+    def rng_state(self) -> list[dict]:
+        """Bit-generator states of the vessels' start generators (for checkpoints)."""
+        return [rng.bit_generator.state for rng in self.vec._rngs]
+
+    def set_rng_state(self, states: list[dict]) -> None:
+        if len(states) != self.num_envs:
+            raise ValueError(f"need {self.num_envs} vessel RNG states, got {len(states)}")
+        for rng, state in zip(self.vec._rngs, states):
+            rng.bit_generator.state = state
+
+    def set_max_start_distance(self, metres: float) -> None:
+        """Curriculum hook: later random starts lie at most ``metres`` from the berth."""
+        start_kwargs = self.vec.episodes.start_kwargs
+        lo = start_kwargs["min_distance"]
+        start_kwargs["max_distance"] = float(max(metres, lo + 1.0))
+
+    def close(self, *, raise_if_closed: bool = True):
+        vec = self.__dict__.get("vec")
+        if vec is not None:
+            vec.close()
+        return super().close(raise_if_closed=raise_if_closed)

@@ -1,0 +1,450 @@
+"""PPO training for AsvDocking with TorchRL: ``agents.train.main(argv)`` (``dockbench train``).
+
+Pipeline (all TorchRL): ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
+``TransformedEnv`` [ObservationNorm (initialised from random-action rollouts,
+then frozen; saved with the policy), StepCounter, RewardSum] → ``Collector`` →
+``GAE`` once per batch → ``ClipPPOLoss`` over shuffled minibatches, Adam.
+
+Threads (2 cores, STACK.md): ``OMP_WAIT_POLICY=PASSIVE`` is set before torch is
+imported (``agents/__init__``); ``collector.threads`` (1) torch threads while
+collecting, ``optim.threads`` (2) while optimising.
+
+Usage::
+
+    python -m agents.train [--quick] [--config FILE.json] [--out RUN_DIR] [group.field=value ...]
+    python -m agents.train --resume RUN_DIR [--checkpoint FILE] [collector.total_frames=N]
+
+Run dir: ``config.json`` (resolved), ``provenance.json``, ``progress.csv``,
+``tb/`` (TensorBoard), ``checkpoints/``, ``eval_starts.json``, ``policy.pt``
+(latest evaluated), ``best_policy.pt``, ``curve.png``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch is imported (STACK.md)
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import dataclasses  # noqa: E402
+import datetime as _dt  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import random  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from . import checkpoint as ckpt_lib  # noqa: E402
+from .config import TrainConfig, quick_config  # noqa: E402
+
+CSV_FIELDS = ["batch", "frames", "wall_s", "fps", "collect_s", "optim_s", "eval_s", "train_episodes",
+              "train_return", "train_success", "train_crash", "train_timeout", "loss_objective", "loss_critic",
+              "loss_entropy", "clip_fraction", "kl_approx", "action_std", "lr", "max_start_distance",
+              "eval_success", "eval_crash", "eval_timeout", "eval_return", "eval_length"]
+
+
+def seed_everything(seed: int) -> None:
+    """The one place seeds are set: Python, NumPy, torch (the env's vessels via ``env.set_seed``)."""
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def rng_state(base_env) -> dict:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+            "vessels": base_env.rng_state()}
+
+
+def set_rng_state(base_env, state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    base_env.set_rng_state(state["vessels"])
+
+
+def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
+    full = float(cfg.env.kwargs.get("max_start_distance", 400.0))
+    if cfg.env.curriculum_frames <= 0:
+        return full
+    frac = min(1.0, frames / cfg.env.curriculum_frames)
+    return cfg.env.curriculum_start_distance + frac * (full - cfg.env.curriculum_start_distance)
+
+
+class Trainer:
+    """Everything of one run; ``run()`` trains to ``collector.total_frames``."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume_payload: dict | None = None,
+                 command: str | None = None):
+        from tensordict.nn import set_composite_lp_aggregate
+        from torchrl.collectors import Collector
+        from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+        from torchrl.objectives import ClipPPOLoss
+        from torchrl.objectives.value import GAE
+
+        from .evaluate import Evaluator, draw_starts
+        from .models import make_actor, make_critic
+        from .torchrl_env import AsvDockingTorchEnv
+
+        set_composite_lp_aggregate(False).set()
+        torch.distributions.Distribution.set_default_validate_args(False)  # TanhNormal.log_prob (STACK.md)
+        self.cfg, self.run_dir, self.command = cfg, Path(run_dir), command
+        torch.set_num_threads(cfg.collector.threads)
+        seed_everything(cfg.seed)
+
+        self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs, task=cfg.env.task)
+        self.base_env.set_seed(cfg.seed)
+        self.obs_norm = ObservationNorm(in_keys=["observation"], standard_normal=True)
+        self.env = TransformedEnv(self.base_env, Compose(self.obs_norm, StepCounter(), RewardSum()))
+        if resume_payload is None:
+            self.obs_norm.init_stats(num_iter=cfg.env.obs_norm_steps * cfg.env.num_envs, reduce_dim=(0, 1),
+                                     cat_dim=1)
+            with torch.no_grad():
+                self.obs_norm.scale.clamp_(min=cfg.env.obs_std_floor)
+        else:
+            self.obs_norm.loc = resume_payload["obs_loc"].clone()
+            self.obs_norm.scale = resume_payload["obs_scale"].clone()
+
+        self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std)
+        self.head = self.actor.module[0].module  # GaussianHead
+        self.critic = make_critic(cfg.loss.hidden)
+        td = self.env.fake_tensordict()  # materialise shapes
+        with torch.no_grad():
+            self.actor(td)
+            self.critic(td)
+        self.gae = GAE(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda, value_network=self.critic, average_gae=False)
+        ent = cfg.loss.entropy_coeff
+        self.loss = ClipPPOLoss(self.actor, self.critic, clip_epsilon=cfg.loss.clip_epsilon,
+                                entropy_bonus=ent > 0, entropy_coeff=ent if ent > 0 else None,
+                                critic_coeff=cfg.loss.critic_coeff, loss_critic_type=cfg.loss.loss_critic_type,
+                                normalize_advantage=cfg.loss.normalize_advantage, functional=False)
+        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.eps)
+        self.collector = Collector(self.env, self.actor, frames_per_batch=cfg.collector.frames_per_batch,
+                                   total_frames=-1, auto_register_policy_transforms=False)
+
+        self.frames, self.batches, self.wall_prev = 0, 0, 0.0
+        self.history: list[dict] = []
+        self.best_score = -math.inf
+        if resume_payload is not None:
+            self.loss.load_state_dict(resume_payload["loss_state"])
+            self.optim.load_state_dict(resume_payload["optim_state"])
+            self.frames, self.batches = int(resume_payload["frames"]), int(resume_payload["batches"])
+            self.wall_prev = float(resume_payload.get("wall_s", 0.0))
+            self.history = list(resume_payload.get("history", []))
+            self.best_score = float(resume_payload.get("best_score", -math.inf))
+            self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+            set_rng_state(self.base_env, resume_payload["rng"])
+            self.collector.reset()  # what the uninterrupted run did right after writing this checkpoint
+
+        # Fixed evaluation starts (the full start distribution, not the curriculum's).
+        eval_path = self.run_dir / "eval_starts.json"
+        if eval_path.is_file():
+            starts = np.array(json.loads(eval_path.read_text())["starts"])
+        else:
+            starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed,
+                                 cfg.env.kwargs, cfg.env.task)
+            from bench._results import write_json
+            write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed,
+                                   "rule": "start k = gymnasium.make(env_id).reset(seed=seed + k)",
+                                   "starts": starts.tolist()})
+        self.evaluator = Evaluator(cfg.env.env_id, starts, cfg.env.kwargs, cfg.env.task, batch=64)
+        self._stop_signal: int | None = None
+
+    # ------------------------------------------------------------------ pieces
+    def deterministic_policy(self):
+        from .models import DeterministicPolicy
+
+        return DeterministicPolicy(self.head.mlp, self.obs_norm.loc, self.obs_norm.scale)
+
+    def numpy_policy(self):
+        module = self.deterministic_policy()
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return module(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
+        return act
+
+    def optimise(self, batch) -> dict:
+        cfg = self.cfg
+        torch.set_num_threads(cfg.optim.threads)
+        lr = cfg.optim.lr * (max(0.0, 1.0 - self.frames / cfg.collector.total_frames) if cfg.optim.anneal_lr else 1.0)
+        for group in self.optim.param_groups:
+            group["lr"] = lr
+        with torch.no_grad():
+            self.gae(batch)
+        data = batch.reshape(-1)
+        n = data.shape[0]
+        sums: dict[str, float] = {}
+        steps = 0
+        for _ in range(cfg.optim.epochs):
+            perm = torch.randperm(n)
+            for idx in perm.split(cfg.optim.minibatch_size):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.optim.autocast_bf16):
+                    out = self.loss(data[idx])
+                total = out["loss_objective"] + out["loss_critic"]
+                if "loss_entropy" in out.keys():
+                    total = total + out["loss_entropy"]
+                self.optim.zero_grad(set_to_none=True)
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), cfg.optim.max_grad_norm)
+                self.optim.step()
+                for k in ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction", "kl_approx"):
+                    if k in out.keys():
+                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
+                steps += 1
+        torch.set_num_threads(cfg.collector.threads)
+        stats = {k: v / steps for k, v in sums.items()}
+        stats["lr"] = lr
+        stats["action_std"] = float(self.head.log_std.detach().clamp(-5, 2).exp().mean())
+        return stats
+
+    @staticmethod
+    def episode_stats(batch) -> dict:
+        done = batch.get(("next", "done")).squeeze(-1)
+        n = int(done.sum())
+        if n == 0:
+            return {"train_episodes": 0}
+        outcome = batch.get(("next", "outcome")).squeeze(-1)[done]
+        ret = batch.get(("next", "episode_reward")).squeeze(-1)[done]
+        return {"train_episodes": n, "train_return": float(ret.mean()),
+                "train_success": float((outcome == 1).float().mean()),
+                "train_crash": float((outcome == 2).float().mean()),
+                "train_timeout": float((outcome == 3).float().mean())}
+
+    def payload(self, episodes_cut: bool) -> dict:
+        return {"config": self.cfg.to_dict(), "frames": self.frames, "batches": self.batches,
+                "wall_s": self.wall_prev + (time.perf_counter() - self._t0),
+                "loss_state": self.loss.state_dict(), "optim_state": self.optim.state_dict(),
+                "obs_loc": self.obs_norm.loc.detach().clone(), "obs_scale": self.obs_norm.scale.detach().clone(),
+                "collector_state": self.collector.state_dict(), "rng": rng_state(self.base_env),
+                "history": self.history, "best_score": self.best_score, "episodes_cut": episodes_cut,
+                "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+    def export_policy(self, path: Path, evaluation: dict | None) -> None:
+        from bench._results import git_revision
+
+        from .policy import save_policy
+
+        vec_cfg = dataclasses.asdict(self.base_env.vec.config)
+        save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=self.cfg.env.env_id,
+                    env_config=vec_cfg, train_config=self.cfg.to_dict(), frames=self.frames,
+                    git_revision=git_revision(), evaluation=evaluation, command=self.command)
+
+    def evaluate(self) -> dict:
+        res = self.evaluator.run(self.numpy_policy())
+        summary = {"frames": self.frames, "success": res["success_rate"], "crash": res["crash_rate"],
+                   "timeout": res["timeout_rate"], "return": res["mean_return"], "length": res["mean_length"],
+                   "episodes": res["episodes"], "wall_s": res["wall_s"]}
+        self.history.append(summary)
+        self.export_policy(self.run_dir / "policy.pt", summary)
+        score = summary["success"] - summary["crash"]
+        if score >= self.best_score:
+            self.best_score = score
+            self.export_policy(self.run_dir / "best_policy.pt", summary)
+        return summary
+
+    # ------------------------------------------------------------------- logs
+    def _open_logs(self, resumed: bool):
+        csv_path = self.run_dir / "progress.csv"
+        rows = []
+        if resumed and csv_path.is_file():
+            with open(csv_path, newline="") as fh:
+                rows = [r for r in csv.DictReader(fh) if int(float(r["frames"])) <= self.frames]
+        fh = open(csv_path, "w", newline="")
+        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+        fh.flush()
+        self._csv_fh, self._csv = fh, writer
+        self._tb = None
+        if self.cfg.logging.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+            self._tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.batches + 1 if resumed else None)
+
+    def _log(self, row: dict) -> None:
+        self._csv.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items() if k in CSV_FIELDS})
+        self._csv_fh.flush()
+        if self._tb is not None:
+            for k, v in row.items():
+                if k not in ("batch", "frames") and isinstance(v, (int, float)) and math.isfinite(v):
+                    self._tb.add_scalar(k, v, self.batches)
+
+    def _on_signal(self, signum, _frame):
+        self._stop_signal = signum
+
+    # -------------------------------------------------------------------- run
+    def run(self, resumed: bool = False) -> dict:
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        self._t0 = time.perf_counter()
+        self._open_logs(resumed)
+        old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        bar = tqdm(total=cfg.collector.total_frames, initial=self.frames, unit="fr", dynamic_ncols=True,
+                   disable=not cfg.logging.progress_bar, smoothing=0.1)
+        fpb = cfg.collector.frames_per_batch
+        last = {}
+        try:
+            self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+            t_prev = time.perf_counter()
+            for batch in self.collector:
+                t_got = time.perf_counter()
+                stats = self.optimise(batch)
+                t_opt = time.perf_counter()
+                self.frames += fpb
+                self.batches += 1
+                row = {"batch": self.batches, "frames": self.frames, "collect_s": t_got - t_prev,
+                       "optim_s": t_opt - t_got, "max_start_distance": curriculum_distance(cfg, self.frames - fpb),
+                       **stats, **self.episode_stats(batch)}
+                row["fps"] = fpb / max(1e-9, t_opt - t_prev)
+                eval_due = self.frames // cfg.logging.eval_every_frames > (self.frames - fpb) // cfg.logging.eval_every_frames
+                done = self.frames >= cfg.collector.total_frames
+                if eval_due or done:
+                    te = time.perf_counter()
+                    ev = self.evaluate()
+                    row.update(eval_success=ev["success"], eval_crash=ev["crash"], eval_timeout=ev["timeout"],
+                               eval_return=ev["return"], eval_length=ev["length"], eval_s=time.perf_counter() - te)
+                    last = ev
+                    self._plot()
+                row["wall_s"] = self.wall_prev + time.perf_counter() - self._t0
+                self._log(row)
+                bar.update(fpb)
+                post = {"fps": f"{row['fps']:.0f}"}
+                if "train_return" in row:
+                    post["ret"] = f"{row['train_return']:.1f}"
+                if last:
+                    post.update(succ=f"{last['success']:.2f}", crash=f"{last['crash']:.2f}")
+                bar.set_postfix(post)
+                self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+                ckpt_due = self.frames // cfg.checkpoint.every_frames > (self.frames - fpb) // cfg.checkpoint.every_frames
+                if ckpt_due or done:
+                    ckpt_lib.save_checkpoint(self.run_dir, self.payload(episodes_cut=True), keep=cfg.checkpoint.keep)
+                    if not done:
+                        self.collector.reset()  # periodic reset: makes resume exact (agents.checkpoint)
+                elif self._stop_signal is not None:
+                    ckpt_lib.save_checkpoint(self.run_dir, self.payload(episodes_cut=False), keep=cfg.checkpoint.keep)
+                if done or self._stop_signal is not None:
+                    break
+                t_prev = time.perf_counter()
+        finally:
+            bar.close()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+            self._csv_fh.close()
+            if self._tb is not None:
+                self._tb.close()
+        return {"frames": self.frames, "batches": self.batches, "last_eval": last,
+                "stopped_by_signal": self._stop_signal}
+
+    def _plot(self) -> None:
+        try:
+            import matplotlib
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            return
+        if not self.history:
+            return
+        f = [h["frames"] / 1e6 for h in self.history]
+        fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+        ax[0].plot(f, [h["success"] for h in self.history], label="docked")
+        ax[0].plot(f, [h["crash"] for h in self.history], label="crashed")
+        ax[0].plot(f, [h["timeout"] for h in self.history], label="timeout")
+        ax[0].set_xlabel("frames (M)")
+        ax[0].set_ylabel(f"rate, deterministic policy, {self.history[-1]['episodes']} fixed starts")
+        ax[0].set_ylim(-0.02, 1.02)
+        ax[0].legend()
+        ax[1].plot(f, [h["return"] for h in self.history])
+        ax[1].set_xlabel("frames (M)")
+        ax[1].set_ylabel("mean evaluation return")
+        fig.suptitle(f"PPO on {self.cfg.env.env_id} (seed {self.cfg.seed})")
+        fig.tight_layout()
+        tmp = self.run_dir / ".curve.png.tmp"
+        fig.savefig(tmp, format="png", dpi=100)
+        plt.close(fig)
+        os.replace(tmp, self.run_dir / "curve.png")
+
+    def close(self) -> None:
+        self.evaluator.close()
+        self.collector.shutdown()
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dockbench train", description="Train the PPO docking agent (TorchRL).")
+    p.add_argument("--quick", action="store_true", help="a few thousand frames end to end (smoke test)")
+    p.add_argument("--config", help="JSON config file (TrainConfig.to_dict layout; missing fields = defaults)")
+    p.add_argument("--out", help="run directory (default runs/ppo-<UTC time>-seed<seed>)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue RUN_DIR from its latest checkpoint")
+    p.add_argument("--checkpoint", metavar="FILE", help="with --resume: this checkpoint instead of the latest")
+    p.add_argument("overrides", nargs="*", help="group.field=value, e.g. optim.lr=1e-4 collector.total_frames=6e6")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import shlex
+
+    from bench._results import provenance, write_json
+
+    args = _parser().parse_args(argv)
+    command = " ".join(shlex.quote(a) for a in ["dockbench", "train", *(sys.argv[1:] if argv is None else argv)])
+    payload = None
+    if args.resume:
+        run_dir = Path(args.resume)
+        if args.quick or args.config:
+            raise SystemExit("--resume takes the run's own config.json; only overrides may change it "
+                             "(e.g. collector.total_frames=...)")
+        if args.checkpoint:
+            path, sha = Path(args.checkpoint), None
+        else:
+            path, sha = ckpt_lib.latest_checkpoint(run_dir)
+        try:
+            payload = ckpt_lib.load_checkpoint(path, sha)
+        except ckpt_lib.CorruptCheckpointError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        cfg = TrainConfig.from_dict(payload["config"])
+        changed = cfg.override(args.overrides) if args.overrides else cfg
+        allowed = {"collector.total_frames", "logging.progress_bar", "logging.eval_every_frames",
+                   "checkpoint.every_frames", "checkpoint.keep"}
+        for item in args.overrides:
+            if item.split("=", 1)[0] not in allowed:
+                raise SystemExit(f"on --resume only {sorted(allowed)} may be overridden, got {item!r}")
+        cfg = changed.validate()
+    else:
+        cfg = quick_config() if args.quick else TrainConfig()
+        if args.config:
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), **_merge(cfg.to_dict(), json.loads(Path(args.config).read_text()))})
+        cfg = cfg.override(args.overrides).validate()
+        stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
+        run_dir = Path(args.out) if args.out else Path("runs") / f"ppo-{stamp}-seed{cfg.seed}"
+        if (run_dir / "checkpoints").exists() and ckpt_lib.list_checkpoints(run_dir):
+            raise SystemExit(f"{run_dir} already holds checkpoints; use --resume {run_dir} or another --out")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json(run_dir / "config.json", cfg.to_dict())
+    prov = provenance(["dockbench", "train", *(sys.argv[1:] if argv is None else argv)],
+                      torch_threads={"collect": cfg.collector.threads, "optimise": cfg.optim.threads},
+                      omp_wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+    write_json(run_dir / ("provenance_resume.json" if payload else "provenance.json"), prov)
+    trainer = Trainer(cfg, run_dir, payload, command=command)
+    try:
+        result = trainer.run(resumed=payload is not None)
+    finally:
+        trainer.close()
+    print(json.dumps({"run_dir": str(run_dir), **result}, default=float))
+    return 0
+
+
+def _merge(base: dict, new: dict) -> dict:
+    out = dict(base)
+    for k, v in new.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) and k not in ("kwargs", "task") else v
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

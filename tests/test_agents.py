@@ -1,0 +1,157 @@
+"""Agent pieces: TorchRL env specs and resets, config, policy export equivalence, corrupt files."""
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv  # noqa: E402
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type  # noqa: E402
+
+import envs  # noqa: E402,F401
+from agents import checkpoint as ckpt_lib  # noqa: E402
+from agents.config import TrainConfig, quick_config  # noqa: E402
+from agents.models import make_actor  # noqa: E402
+from agents.policy import load_policy, save_policy  # noqa: E402
+from agents.torchrl_env import AsvDockingTorchEnv  # noqa: E402
+
+torch.distributions.Distribution.set_default_validate_args(False)
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = AsvDockingTorchEnv(3, kwargs={"max_episode_steps": 4})
+    yield e
+    e.close()
+
+
+def test_check_env_specs_base_and_transformed(env):
+    env.set_seed(0)
+    check_env_specs(env)
+    t = TransformedEnv(env, Compose(ObservationNorm(loc=torch.zeros(9), scale=torch.ones(9), in_keys=["observation"],
+                                                    standard_normal=True), StepCounter(), RewardSum()))
+    check_env_specs(t)
+
+
+def test_reset_matches_single_env_seeding(env):
+    """Vessel i after set_seed(s) starts where gymnasium's single env starts with seed s + i."""
+    env.set_seed(11)
+    td = env.reset()
+    single = gym.make("envs:AsvDocking-v0", max_episode_steps=4)
+    for i in range(3):
+        obs, _ = single.reset(seed=11 + i)
+        np.testing.assert_allclose(td["observation"][i].numpy(), obs, rtol=0, atol=0)
+    single.close()
+
+
+def test_partial_reset_touches_only_masked_vessels(env):
+    env.set_seed(3)
+    td = env.reset()
+    for _ in range(4):  # max_episode_steps = 4: every vessel is truncated now
+        td = env.step(td.set("action", torch.zeros(3, 5)))["next"]
+    assert td["truncated"].all() and td["done"].all() and not td["terminated"].any()
+    assert (td["outcome"] == 3).all()  # timeout
+    before = td["observation"].clone()
+    mask = torch.tensor([[False], [True], [False]])
+    out = env.reset(td.clone().set("_reset", mask))
+    after = out["observation"]
+    assert torch.equal(after[0], before[0]) and torch.equal(after[2], before[2])
+    assert not torch.equal(after[1], before[1])
+    assert not out["done"][1].any()
+
+
+def test_rollout_across_episode_ends(env):
+    """step_and_maybe_reset resets finished vessels through "_reset" (the collector's path)."""
+    env.set_seed(0)
+    ro = env.rollout(10, policy=lambda td: td.set("action", torch.zeros(3, 5)), break_when_any_done=False)
+    assert ro.batch_size == torch.Size([3, 10])
+    done = ro["next", "done"].squeeze(-1)
+    assert done[:, 3].all() and done[:, 7].all() and done.sum() == 6
+
+
+def test_config_roundtrip_and_errors(tmp_path):
+    c = quick_config()
+    assert TrainConfig.from_dict(c.to_dict()) == c
+    c2 = c.override(["optim.lr=1e-4", "env.kwargs={\"max_start_distance\": 150}", "seed=5"])
+    assert c2.optim.lr == 1e-4 and c2.env.kwargs == {"max_episode_steps": 200, "max_start_distance": 150}
+    assert c2.seed == 5
+    with pytest.raises(ValueError, match="unknown field"):
+        c.override(["optim.lrr=1"])
+    with pytest.raises(ValueError, match="unknown fields"):
+        TrainConfig.from_dict({"optim": {"nope": 1}})
+    with pytest.raises(ValueError, match="optim.minibatch_size"):
+        c.override(["optim.minibatch_size=100000"]).validate()
+    with pytest.raises(ValueError, match="must be an integer"):
+        TrainConfig.from_dict({"env": {"num_envs": "many"}})
+
+
+def _random_actor_and_norm(seed: int):
+    torch.manual_seed(seed)
+    actor = make_actor(64, init_log_std=-1.0)
+    head = actor.module[0].module
+    with torch.no_grad():
+        for p in head.mlp.parameters():  # larger weights so that some actions saturate near ±1
+            p.mul_(30.0)
+    loc = torch.randn(9) * 10
+    scale = torch.rand(9) * 50 + 0.1
+    return actor, head, loc, scale
+
+
+def test_load_policy_matches_torchrl_actor(tmp_path):
+    actor, head, loc, scale = _random_actor_and_norm(0)
+    path = tmp_path / "p.pt"
+    save_policy(path, head.mlp, loc, scale, env_id="AsvDocking-v0", env_config={"frame_skip": 5},
+                train_config={"seed": 0}, frames=1234, git_revision="abc")
+    policy = load_policy(path)
+    rng = np.random.default_rng(0)
+    obs = (rng.normal(size=(256, 9)) * 200).astype(np.float32)
+    normed = (torch.from_numpy(obs) - loc) / scale
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        expected = actor(TensorDict({"observation": normed}, [256]))["action"].numpy()
+    got = policy(obs)
+    assert got.dtype == np.float32 and got.shape == (256, 5)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+    assert np.all(np.abs(got) <= 1.0) and np.mean(np.abs(got) > 0.99) > 0.05  # bounded, and saturating
+    with torch.no_grad():
+        np.testing.assert_array_equal(policy.module(torch.from_numpy(obs)).numpy(), got)
+    np.testing.assert_array_equal(policy(obs[0]), got[0])
+    assert np.all(np.abs(policy(obs * 1e4)) <= 1.0)
+    info = policy.info
+    assert info["env_id"] == "AsvDocking-v0" and info["env_version"] == 0 and info["frames"] == 1234
+    assert info["git_revision"] == "abc" and info["config"] == {"seed": 0}
+    with pytest.raises(ValueError, match="shape"):
+        policy(np.zeros((2, 8)))
+
+
+def test_corrupt_policy_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="not a readable policy file"):
+        load_policy(bad)
+
+
+def _tiny_payload(frames: int) -> dict:
+    return {"config": quick_config().to_dict(), "frames": frames, "batches": 1, "loss_state": {"w": torch.ones(3)},
+            "optim_state": {}, "obs_loc": torch.zeros(9), "obs_scale": torch.ones(9), "rng": {},
+            "collector_state": {}}
+
+
+def test_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys):
+    from agents.train import main
+
+    ckpt_lib.save_checkpoint(tmp_path, _tiny_payload(512))
+    path = ckpt_lib.save_checkpoint(tmp_path, _tiny_payload(1024))
+    p, sha = ckpt_lib.latest_checkpoint(tmp_path)
+    assert p == path and ckpt_lib.load_checkpoint(p, sha)["frames"] == 1024
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # truncated, as by a crash mid-copy
+    with pytest.raises(ckpt_lib.CorruptCheckpointError, match="SHA-256 differs"):
+        ckpt_lib.load_checkpoint(p, sha)
+    with pytest.raises(ckpt_lib.CorruptCheckpointError, match="corrupt or truncated.*ckpt_000000000512"):
+        ckpt_lib.load_checkpoint(p)
+    assert main(["--resume", str(tmp_path)]) == 2
+    assert "corrupt" in capsys.readouterr().err

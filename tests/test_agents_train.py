@@ -1,0 +1,107 @@
+"""End-to-end PPO training (--quick), exact resume from a periodic checkpoint, resume after SIGTERM."""
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import csv  # noqa: E402
+import hashlib  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import signal  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from agents import checkpoint as ckpt_lib  # noqa: E402
+from agents import train  # noqa: E402
+from agents.config import quick_config  # noqa: E402
+from agents.policy import load_policy  # noqa: E402
+
+QUICK = ["optim.threads=1", "logging.tensorboard=false"]  # 1 thread: bitwise-reproducible matmuls in CI
+
+
+def _rows(run_dir):
+    with open(run_dir / "progress.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _weights(path):
+    return ckpt_lib.load_checkpoint(path)["loss_state"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("quick") / "run"
+    assert train.main(["--quick", "--out", str(run), *QUICK]) == 0
+    return run
+
+
+def test_quick_training_end_to_end(quick_run):
+    cfg = json.loads((quick_run / "config.json").read_text())
+    expected = quick_config().override(QUICK).to_dict()
+    assert cfg == expected  # resolved config saved with the run
+    rows = _rows(quick_run)
+    assert [int(r["frames"]) for r in rows] == [512, 1024, 1536, 2048]
+    assert all(float(r["fps"]) > 0 for r in rows)
+    assert rows[1]["eval_success"] != "" and rows[3]["eval_crash"] != ""
+    policy = load_policy(quick_run / "policy.pt")
+    assert policy.info["frames"] == 2048 and policy.info["env_id"] == "AsvDocking-v0"
+    assert policy.info["config"] == expected and policy.info["git_revision"]
+    a = policy(np.zeros((4, 9), dtype=np.float32))
+    assert a.shape == (4, 5) and np.all(np.abs(a) <= 1)
+    assert (quick_run / "curve.png").stat().st_size > 1000
+    ck = ckpt_lib.load_checkpoint(*ckpt_lib.latest_checkpoint(quick_run))
+    assert ck["frames"] == 2048 and ck["batches"] == 4
+    # the policy file is the actor of the checkpoint
+    head_w = ck["loss_state"]["actor_network.module.0.module.mlp.0.weight"]
+    assert torch.equal(head_w, policy.module.mlp[0].weight)
+
+
+def test_resume_from_periodic_checkpoint_is_exact(quick_run, tmp_path):
+    """A run killed after its 1024-frame checkpoint and resumed ends bit-identical to the uninterrupted one."""
+    run = tmp_path / "killed"
+    shutil.copytree(quick_run, run)
+    # What a kill between frames 1024 and 2048 leaves: the 1024 checkpoint is the latest.
+    (run / "checkpoints" / "ckpt_000000002048.pt").unlink()
+    p = run / "checkpoints" / "ckpt_000000001024.pt"
+    (run / "checkpoints" / "latest.json").write_text(json.dumps(
+        {"file": p.name, "frames": 1024, "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}))
+    assert train.main(["--resume", str(run)]) == 0
+    a = _weights(quick_run / "checkpoints" / "ckpt_000000002048.pt")
+    b = _weights(run / "checkpoints" / "ckpt_000000002048.pt")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ra, rb = _rows(quick_run), _rows(run)
+    assert [r["frames"] for r in rb] == [r["frames"] for r in ra]  # nothing repeated or lost
+    for x, y in zip(ra, rb):
+        assert x["loss_critic"] == y["loss_critic"] and x["eval_return"] == y["eval_return"]
+
+
+def test_resume_after_sigterm_loses_and_repeats_nothing(tmp_path, monkeypatch):
+    """SIGTERM after the first batch: emergency checkpoint at 512 frames; resume completes the run.
+
+    From an emergency checkpoint the episodes in progress are not restored (their
+    MuJoCo state is not saved), so the resumed run sees fresh episodes: its frame
+    count and log rows match the uninterrupted run, its trajectories need not.
+    """
+    run = tmp_path / "sig"
+    original = train.Trainer.optimise
+
+    def optimise_then_signal(self, batch):
+        out = original(self, batch)
+        if self.frames == 0:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return out
+
+    monkeypatch.setattr(train.Trainer, "optimise", optimise_then_signal)
+    assert train.main(["--quick", "--out", str(run), *QUICK]) == 0
+    monkeypatch.setattr(train.Trainer, "optimise", original)
+    latest = json.loads((run / "checkpoints" / "latest.json").read_text())
+    assert latest["frames"] == 512 and latest["episodes_cut"] is False
+    assert [int(r["frames"]) for r in _rows(run)] == [512]
+    assert train.main(["--resume", str(run)]) == 0
+    assert [int(r["frames"]) for r in _rows(run)] == [512, 1024, 1536, 2048]
+    assert ckpt_lib.load_checkpoint(*ckpt_lib.latest_checkpoint(run))["frames"] == 2048

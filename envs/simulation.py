@@ -29,9 +29,6 @@ SLEW_ACTUATORS = ("port_slew", "starboard_slew")
 AZIMUTH_JOINTS = ("port_azimuth", "starboard_azimuth")
 HULL_JOINTS = ("x", "y", "yaw")
 
-# Largest distance from the CG to any point of the hull: half the diagonal of
-# L_pp x beam, plus margin (used only to skip obstacles that cannot be nearest).
-_HULL_RADIUS = 0.5 * math.hypot(32.0, 10.0)
 
 
 def _id(model: mujoco.MjModel, objtype: mujoco.mjtObj, name: str) -> int:
@@ -85,6 +82,9 @@ class HarbourSimulation:
         self.slew_actadr = m.actuator_actadr[self.slew_act]
         self.slew_rate = m.actuator_ctrlrange[self.slew_act[0, 0], 1]  # rad/s
         self.hull_geom = np.array([_id(m, G, p + "hull") for p in self.prefixes])
+        # Bounding-sphere radius about geom_xpos: any hull point lies within it, so
+        # |c_hull - c_obstacle| - r_obstacle - r_hull is a true lower bound of d_o.
+        self.hull_radius = float(m.geom_rbound[self.hull_geom[0]])
         self.geom_hull = np.full(m.ngeom, -1, dtype=np.int64)
         self.geom_hull[self.hull_geom] = np.arange(n)
 
@@ -102,7 +102,7 @@ class HarbourSimulation:
                                         1 - 2 * (quat[2] ** 2 + quat[3] ** 2))
 
         self.hydro = hydrodynamics.install(
-            m, self.prefixes, current_speed=current_speed, current_direction=current_direction,
+            m, self.prefixes, data=d, current_speed=current_speed, current_direction=current_direction,
             wind_speed=wind_speed, wind_direction=wind_direction)
         self._fromto = np.zeros(6)
         self.contact = np.zeros(n, dtype=bool)
@@ -216,7 +216,7 @@ class HarbourSimulation:
         hulls = np.arange(self.n) if hulls is None else np.atleast_1d(hulls)
         centres = d.geom_xpos[self.hull_geom[hulls], :2]
         gap = np.linalg.norm(centres[:, None, :] - self.obstacle_centre[None], axis=2)
-        lower = gap - self.obstacle_radius[None] - _HULL_RADIUS
+        lower = gap - self.obstacle_radius[None] - self.hull_radius
         order = np.argsort(lower, axis=1)
         dist = np.full(len(hulls), self.sensor_range)
         point = np.full((len(hulls), 2), np.nan)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 
@@ -116,8 +117,12 @@ def test_unknown_kwargs_and_options_raise():
 
 
 def _mujoco_truth(sim):
-    """Observation quantities straight from MuJoCo's own queries, no pruning."""
-    m, d = sim.model, sim.data
+    """Observation quantities straight from MuJoCo's own queries, no pruning (on a copy of the data)."""
+    m = sim.model
+    d = copy.copy(sim.data)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    mujoco.mj_comVel(m, d)  # mj_objectVelocity reads cvel
     hull_body = m.geom_bodyid[sim.hull_geom[0]]
     cg = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, sim.prefixes[0] + "cg")]
     R = d.xmat[hull_body].reshape(3, 3)

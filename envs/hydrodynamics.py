@@ -213,6 +213,51 @@ def body_acceleration(nu, psi, tau, p: VesselParams = GUNNERUS, current_speed=0.
     return np.linalg.solve(p.mass_matrix(), rhs[..., None])[..., 0]
 
 
+# ------------------------------------------------------------ compiled kernel (N hulls)
+def _hull_forces_kernel(qpos, qvel, f_act, f_app, f_pas, psi_adr, dof_adr, cur, wind, wind_on, coef, K, L):
+    """Add the callback-owned force of every hull to f_pas (in place). Same arithmetic, in the
+    same order, as the scalar closure of ``HullHydrodynamics._build_scalar`` (bit-identical)."""
+    Xu, Xuu, Yv, Yvv, Yuv, Yur, Nr, Nrr, Nuv, Nur, cuv, d26, kx, ky, kn = (
+        coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], coef[6], coef[7], coef[8], coef[9],
+        coef[10], coef[11], coef[12], coef[13], coef[14])
+    for i in range(dof_adr.shape[0]):
+        ix, iy, ir = dof_adr[i, 0], dof_adr[i, 1], dof_adr[i, 2]
+        psi = qpos[psi_adr[i]]
+        c, s = math.cos(psi), math.sin(psi)
+        qx, qy, r = qvel[ix], qvel[iy], qvel[ir]
+        Fx = f_act[ix] + f_app[ix] + f_pas[ix]
+        Fy = f_act[iy] + f_app[iy] + f_pas[iy]
+        Fn = f_act[ir] + f_app[ir] + f_pas[ir]
+        u, v = c * qx + s * qy, c * qy - s * qx
+        cx, cy = cur[i, 0], cur[i, 1]
+        ur, vr = u - (c * cx + s * cy), v - (c * cy - s * cx)
+        au = abs(ur)
+        fx = d26 * r * r - cuv * r * vr + (Xu + Xuu * au) * ur
+        fy = (Yv + Yvv * abs(vr)) * vr + au * (Yuv * vr + Yur * r) - cuv * ur * r
+        fn = cuv * ur * vr + (Nr + Nrr * abs(r)) * r + au * (Nuv * vr + Nur * r)
+        if wind_on[i]:
+            wx, wy = wind[i, 0], wind[i, 1]
+            urw, vrw = u - (c * wx + s * wy), v - (c * wy - s * wx)
+            V = math.hypot(urw, vrw)
+            fx -= kx * V * urw
+            fy -= ky * V * vrw
+            fn -= kn * urw * vrw
+        bx, by = c * Fx + s * Fy, c * Fy - s * Fx
+        ox = K[0, 0] * fx + K[0, 1] * fy + K[0, 2] * fn + L[0, 0] * bx + L[0, 1] * by + L[0, 2] * Fn
+        oy = K[1, 0] * fx + K[1, 1] * fy + K[1, 2] * fn + L[1, 0] * bx + L[1, 1] * by + L[1, 2] * Fn
+        on = K[2, 0] * fx + K[2, 1] * fy + K[2, 2] * fn + L[2, 0] * bx + L[2, 1] * by + L[2, 2] * Fn
+        f_pas[ix] = f_pas[ix] + c * ox - s * oy
+        f_pas[iy] = f_pas[iy] + s * ox + c * oy
+        f_pas[ir] = f_pas[ir] + on
+
+
+try:  # compiled once per machine (cache=True); the pure-Python kernel is the fallback
+    import numba as _numba
+    _hull_forces = _numba.njit(cache=True, nogil=True)(_hull_forces_kernel)
+except ImportError:  # pragma: no cover
+    _hull_forces = _hull_forces_kernel
+
+
 # ------------------------------------------------------------ the applier
 @dataclass(frozen=True)
 class HullIndex:
@@ -263,8 +308,9 @@ class HullHydrodynamics:
         self.psi_adr = self.qpos_adr[:, 2].copy()
         self._check_model()
         self._scalar = (n == 1) and not force_vectorised
-        self._cur = np.zeros((n, 2))
-        self._wind = np.zeros((n, 2))
+        self._cur = np.zeros((n, 2))  # world current velocity (m/s)
+        self._wind = np.zeros((n, 2))  # world wind velocity (m/s)
+        self._speed_dir = {"current": np.zeros((n, 2)), "wind": np.zeros((n, 2))}  # (speed, direction)
         self._wind_on = np.zeros(n, dtype=bool)
         self.set_disturbance(current_speed=current_speed, current_direction=current_direction,
                              wind_speed=wind_speed, wind_direction=wind_direction)
@@ -321,21 +367,25 @@ class HullHydrodynamics:
         A quantity not given keeps its value; giving a speed without a direction
         keeps the previous direction (and vice versa).
         """
-        sel = slice(None) if hulls is None else np.atleast_1d(np.asarray(hulls, dtype=np.int64))
+        idx = np.arange(self.n) if hulls is None else np.atleast_1d(np.asarray(hulls, dtype=np.int64))
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n):
+            raise ValueError(f"hull indices must lie in [0, {self.n - 1}], got {idx}")
         for name, arr, sp, di in (("current", self._cur, current_speed, current_direction),
                                   ("wind", self._wind, wind_speed, wind_direction)):
             if sp is None and di is None:
                 continue
-            old = arr[sel]
-            old_sp, old_di = np.hypot(old[..., 0], old[..., 1]), np.arctan2(old[..., 1], old[..., 0])
-            sp = old_sp if sp is None else np.asarray(sp, dtype=np.float64)
-            di = old_di if di is None else np.asarray(di, dtype=np.float64)
+            table = self._speed_dir[name]
+            sp = table[idx, 0] if sp is None else np.broadcast_to(np.asarray(sp, dtype=np.float64), idx.shape)
+            di = table[idx, 1] if di is None else np.broadcast_to(np.asarray(di, dtype=np.float64), idx.shape)
             if not (np.all(np.isfinite(sp)) and np.all(np.isfinite(di))):
                 raise ValueError(f"{name} speed and direction must be finite, got {sp}, {di}")
             if np.any(sp < 0):
                 raise ValueError(f"{name} speed must be >= 0 m/s (use the direction to reverse it), got {sp}")
-            arr[sel] = current_world(sp, di)
-        self._wind_on = np.hypot(self._wind[:, 0], self._wind[:, 1]) > 0
+            table[idx, 0], table[idx, 1] = sp, di
+            for i in idx:  # math, not numpy's SIMD cos/sin: the same bits whatever the batch size
+                speed, direction = float(table[i, 0]), float(table[i, 1])
+                arr[i] = speed * math.cos(direction), speed * math.sin(direction)
+        self._wind_on = self._speed_dir["wind"][:, 0] > 0
         self._build_scalar()
 
     def reset(self, hulls=None) -> None:
@@ -402,40 +452,26 @@ class HullHydrodynamics:
 
     def _vector_callback(self, m: mujoco.MjModel, d: mujoco.MjData) -> None:
         mujoco.mj_fwdActuation(m, d)  # qfrc_actuator of the current state (MuJoCo recomputes it after us)
-        d.qfrc_passive[self.dof_adr] += self.generalized_force(d)
+        _hull_forces(d.qpos, d.qvel, d.qfrc_actuator, d.qfrc_applied, d.qfrc_passive, self.psi_adr,
+                     self.dof_adr, self._cur, self._wind, self._wind_on, self._coef, self.K, self.K_minus_I)
 
     def generalized_force(self, d: mujoco.MjData) -> np.ndarray:
-        """(n, 3) callback force on [x, y, yaw] of each hull (world frame). Needs d.qfrc_actuator current."""
-        q, p = self.params.damping, self.params
-        da = self.dof_adr
-        psi = d.qpos[self.psi_adr]
-        qv = d.qvel[da]
-        F = d.qfrc_actuator[da] + d.qfrc_applied[da] + d.qfrc_passive[da]
-        c, s = np.cos(psi), np.sin(psi)
-        u = c * qv[:, 0] + s * qv[:, 1]
-        v = -s * qv[:, 0] + c * qv[:, 1]
-        r = qv[:, 2]
-        ur = u - (c * self._cur[:, 0] + s * self._cur[:, 1])
-        vr = v - (-s * self._cur[:, 0] + c * self._cur[:, 1])
-        au = np.abs(ur)
-        cuv, d26 = self._c_uv, self._d26
-        # f_v = -(remainder velocity terms) - D(ν_r)ν_r (+ wind), body frame
-        fx = -(cuv * r * vr - d26 * r * r) + (q.X_u + q.X_uu * au) * ur
-        fy = -(cuv * ur * r) + (q.Y_v + q.Y_vv * np.abs(vr)) * vr + au * (q.Y_uv * vr + q.Y_ur * r)
-        fn = (cuv * ur * vr) + (q.N_r + q.N_rr * np.abs(r)) * r + au * (q.N_uv * vr + q.N_ur * r)
-        fv = np.stack([fx, fy, fn], 1)
-        if self._wind_on.any():
-            fv += wind_force(np.stack([u, v, r], 1), psi, np.hypot(self._wind[:, 0], self._wind[:, 1]),
-                             np.arctan2(self._wind[:, 1], self._wind[:, 0]), p)
-        Fb = np.stack([c * F[:, 0] + s * F[:, 1], -s * F[:, 0] + c * F[:, 1], F[:, 2]], 1)
-        out_b = fv @ self.K.T + Fb @ self.K_minus_I.T
-        return np.stack([c * out_b[:, 0] - s * out_b[:, 1], s * out_b[:, 0] + c * out_b[:, 1], out_b[:, 2]], 1)
+        """(n, 3) callback force on [x, y, yaw] of each hull, world frame (N, N, N m), without applying it.
+
+        Needs d.qfrc_actuator of the current state (``mj_fwdActuation``) and d.qfrc_passive
+        without this callback's contribution, i.e. call it after ``mj_step1``/``mj_fwdVelocity``.
+        """
+        base = d.qfrc_passive.copy()
+        out = base.copy()
+        _hull_forces(d.qpos, d.qvel, d.qfrc_actuator, d.qfrc_applied, out, self.psi_adr, self.dof_adr,
+                     self._cur, self._wind, self._wind_on, self._coef, self.K, self.K_minus_I)
+        return (out - base)[self.dof_adr]
 
     def _build_scalar(self) -> None:
-        """Compile the N = 1 path: a closure over plain floats (the math module, no numpy temporaries).
+        """Build the N = 1 path: a closure over plain floats (the math module, no numpy temporaries).
 
-        Same arithmetic as ``generalized_force``; STACK.md: ~3 µs with math vs ~6.5 µs with small
-        numpy arrays. Rebuilt whenever the disturbance changes.
+        Same arithmetic in the same order as the compiled N-hull kernel ``_hull_forces_kernel``
+        (so single and batched envs step bit-identically). Rebuilt when the disturbance changes.
         """
         q = self.params.damping
         Xu, Xuu, Yv, Yvv, Yuv, Yur = q.X_u, q.X_uu, q.Y_v, q.Y_vv, q.Y_uv, q.Y_ur
@@ -449,6 +485,7 @@ class HullHydrodynamics:
         w, half_rho = self.params.wind, 0.5 * self.params.environment.rho_air
         kx, ky, kn = (half_rho * w.c_x * w.frontal_area, half_rho * w.c_y * w.lateral_area,
                       2.0 * half_rho * w.c_n * w.lateral_area * w.length_oa)
+        self._coef = np.array([Xu, Xuu, Yv, Yvv, Yuv, Yur, Nr, Nrr, Nuv, Nur, cuv, d26, kx, ky, kn])
         (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = self.K.tolist()
         (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self.K_minus_I.tolist()
         cos, sin, hypot = math.cos, math.sin, math.hypot

@@ -401,7 +401,10 @@ def test_wind_force_is_fossens_coefficient_model():
 
 
 # ------------------------------------------------------- callback registry
-def _multi_hull_model(model_path, n, spacing=200.0):
+def _multi_hull_model(model_path, n, spacing=0.0):
+    """n copies of vessel.xml, prefixed "hull{i}/", attached at the origin (hulls never collide with each
+    other: contype 1, conaffinity 0); same world coordinates as the single model, so MuJoCo's own
+    arithmetic is bit-identical per hull (frames offset by 200 m differ in the last bits)."""
     parent = mujoco.MjSpec()
     parent.option.timestep = 0.05
     parent.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -519,8 +522,23 @@ def test_vectorised_hulls_equal_scalar_single_hulls(model_path):
             h1.step(d1)
         hv.step(dm)
     for i, (_, d1, _) in enumerate(singles):
-        np.testing.assert_allclose(dm.qpos[5 * i:5 * i + 5], d1.qpos, atol=1e-8)
-        np.testing.assert_allclose(dm.qvel[5 * i:5 * i + 5], d1.qvel, atol=1e-10)
+        # bit-identical: the compiled kernel and the scalar closure do the same operations in order
+        np.testing.assert_array_equal(dm.qpos[5 * i:5 * i + 5], d1.qpos)
+        np.testing.assert_array_equal(dm.qvel[5 * i:5 * i + 5], d1.qvel)
+    assert np.abs(singles[0][1].qpos[:2] - singles[2][1].qpos[:2]).max() > 10.0
+    # the vectorised path for one hull (force_vectorised) agrees with the scalar one too
+    m1, d1 = load(model_path)
+    m2, d2 = load(model_path)
+    ha = hy.HullHydrodynamics(m1, [""], wind_speed=8.0, current_speed=0.5)
+    hb = hy.HullHydrodynamics(m2, [""], wind_speed=8.0, current_speed=0.5, force_vectorised=True)
+    assert ha._scalar and not hb._scalar
+    for d in (d1, d2):
+        d.qvel[:3] = [2.0, -1.0, 0.1]
+        d.ctrl[:] = [70, 20, -10, 0.4, 0.1]
+    for _ in range(200):
+        ha.step(d1)
+        hb.step(d2)
+    np.testing.assert_array_equal(d1.qpos, d2.qpos)
 
 
 def test_bad_models_and_inputs_raise(model_path):

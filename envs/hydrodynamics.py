@@ -33,8 +33,11 @@ The remainder's acceleration term is solved exactly, not lagged: with F the
 hull's other generalized forces (actuators via ``mj_fwdActuation`` called in
 the callback, qfrc_applied, MuJoCo's own passive forces) and f_v the velocity
 terms above, MuJoCo's hull block M_mj = diag(m+a, m+a, I_z+A_yaw) satisfies
-M_mj w = T F + F_cb, with w = Tᵀ-rotated q̈; requiring (M_mj + ΔM) w = TᵀF + f_v
-gives F_cb = K f_v + (K - I) TᵀF with the constant K = M_mj (M_RB + M_A)⁻¹.
+M_mj w = TᵀF + F_cb, with w = Tᵀq̈ (q̈ in body axes, T = blockdiag(R(ψ), 1));
+requiring (M_mj + ΔM) w = TᵀF + f_v gives F_cb = K f_v + (K - I) TᵀF with the
+constant K = M_mj (M_RB + M_A)⁻¹ (MuJoCo's bias force on the hull dofs is
+zero: the subtree's COM is on the yaw axis and gravity is off; checked at
+construction).
 This is Fossen's equation to round-off at every state, has no history (a
 state fully determines the next step; reset needs no memory), and costs one
 3x3 product. Not included in F: contact (constraint) forces, unknown when the
@@ -64,6 +67,13 @@ Two ways to apply it (same arithmetic, same trajectories, tested):
   ``uninstall()`` (or leaving the ``with`` block) removes the applier; the
   dispatcher goes with the last one. Installing over a foreign mjcb_passive
   raises. ``mujoco.rollout`` cannot run either path.
+
+N hulls in one model (the batched env): one applier with the joint prefix of
+each hull; a numba kernel loops over hulls (N = 1 uses a math-module closure;
+both do the same operations in the same order, so a hull steps bit-identically
+alone or batched). Measured on this 2-core machine (busy, best of 3): mj_step
+of vessel.xml alone 3.2-3.6 µs, +4.5 µs with the forces (scalar path, either
+way of applying); 16 hulls ~8 µs of forces per physics step for all of them.
 """
 
 from __future__ import annotations
@@ -287,7 +297,9 @@ class HullHydrodynamics:
 
     ``prefixes``: the joint-name prefix of each hull ("" for vessel.xml alone). Per-hull
     disturbances: ``set_disturbance`` (current and wind, speed m/s and the direction they
-    move towards, rad CCW from east). Construct, then ``install()`` (or use ``install``).
+    move towards, rad CCW from east). Then either ``step(data, nstep)`` (no global state) or
+    ``bind(data)`` + ``install()`` and plain ``mj_step``. ``force_vectorised`` uses the N-hull
+    kernel for one hull too (tests).
     """
 
     def __init__(self, model: mujoco.MjModel, prefixes=("",), params: VesselParams = GUNNERUS, *,

@@ -271,3 +271,34 @@ def command_to_action(command, clip: bool = True) -> np.ndarray:
     elif np.any(c < COMMAND_LOW) or np.any(c > COMMAND_HIGH):
         raise ValueError(f"command must lie in [{COMMAND_LOW}, {COMMAND_HIGH}] (N, rad), got {c}")
     return np.where(c >= 0.0, c / COMMAND_HIGH, -c / COMMAND_LOW)
+
+
+# ------------------------------------------------------- actuator response
+def apply_actuator_response(model, response: ActuatorResponse, prefixes=("",)) -> None:
+    """Write ``response`` (lag time constants, slew rate, servo gains, pod armature) into a compiled
+    MjModel in place, for each hull prefix (e.g. "hull3/"): suite variants change the actuator
+    response without editing vessel.xml. Names as in vessel.xml; a missing one raises ValueError."""
+    import mujoco
+
+    for name in ("thrust_time_constant", "bow_time_constant", "slew_rate", "servo_kp", "servo_kv", "pod_armature"):
+        value = getattr(response, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"ActuatorResponse.{name} must be finite and > 0, got {value}")
+
+    def find(kind, name):
+        i = mujoco.mj_name2id(model, kind, name)
+        if i < 0:
+            raise ValueError(f"model has no {kind.name[6:].lower()} named {name!r}")
+        return i
+
+    A, J = mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_JOINT
+    for p in ([prefixes] if isinstance(prefixes, str) else prefixes):
+        for a in ("port_thrust", "starboard_thrust"):
+            model.actuator_dynprm[find(A, p + a), 0] = response.thrust_time_constant
+        model.actuator_dynprm[find(A, p + "bow_thrust"), 0] = response.bow_time_constant
+        for a, j in (("port_slew", "port_azimuth"), ("starboard_slew", "starboard_azimuth")):
+            i = find(A, p + a)
+            model.actuator_ctrlrange[i] = (-response.slew_rate, response.slew_rate)
+            model.actuator_gainprm[i, 0] = response.servo_kp
+            model.actuator_biasprm[i, :3] = (0.0, -response.servo_kp, -response.servo_kv)
+            model.dof_armature[model.jnt_dofadr[find(J, p + j)]] = response.pod_armature

@@ -224,3 +224,21 @@ def test_every_constant_has_unit_and_source():
         ve.Damping(X_u=1.0)
     with pytest.raises(ValueError, match="semidefinite"):
         ve.Damping(Y_ur=5e5, N_uv=5e5)
+
+
+def test_actuator_response_is_configurable(md):
+    import dataclasses
+    m, d = md
+    slow = dataclasses.replace(P.actuators, thrust_time_constant=2.0, slew_rate=math.radians(10.0))
+    ve.apply_actuator_response(m, slow)
+    d.ctrl[1] = 50.0
+    d.ctrl[4] = slow.slew_rate
+    for _ in range(round(2.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    assert d.act[1] / 50.0 == pytest.approx(1 - math.exp(-1), abs=1e-9)
+    assert d.act[4] == pytest.approx(slow.slew_rate * 2.0)
+    np.testing.assert_allclose(m.actuator_ctrlrange[4], [-slow.slew_rate, slow.slew_rate])
+    with pytest.raises(ValueError, match="no actuator named 'hull9/port_thrust'"):
+        ve.apply_actuator_response(m, slow, prefixes=["hull9/"])
+    with pytest.raises(ValueError, match="slew_rate"):
+        ve.apply_actuator_response(m, dataclasses.replace(slow, slew_rate=0.0))

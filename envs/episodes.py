@@ -136,6 +136,7 @@ class DockingEpisodes:
         self.sim, self.task = sim, task
         self.max_episode_steps = int(max_episode_steps)
         self.start_kwargs = start_kwargs
+        self.bounds = tuple(float(b) for b in sim.harbour.bounds)  # (x_min, y_min, x_max, y_max) m
         n = sim.n
         self.steps = np.zeros(n, dtype=np.int64)
         self.prev_distance = np.zeros(n)
@@ -178,7 +179,10 @@ class DockingEpisodes:
         d = sensed["berth_distance"]
         obs = sensed["obs"]
         outcome = task_lib.classify(task, d, obs[:, 2], sensed["speed"], sim.contact)
-        left_area = d > task.max_berth_distance
+        pose = sensed["pose"]
+        xmin, ymin, xmax, ymax = self.bounds
+        left_area = ((d > task.max_berth_distance) | (pose[:, 0] < xmin) | (pose[:, 0] > xmax)
+                     | (pose[:, 1] < ymin) | (pose[:, 1] > ymax))
         terms = task_lib.reward_terms(task, self.prev_distance, d, obs[:, 2], sensed["speed"],
                                       obs[:, 7], actions, outcome, left_area)
         self.prev_distance = d.copy()
@@ -188,6 +192,6 @@ class DockingEpisodes:
         reward = task_lib.total_reward(terms)
         self.done |= terminated | truncated
         info = {f"reward_{k}": v for k, v in terms.items()}
-        info.update(outcome_code=outcome, left_area=left_area, berth_distance=d, command=commands,
-                    thrusters=sim.thruster_state(), pose=sensed["pose"], steps=self.steps.copy())
-        return obs, reward, terminated, truncated, info
+        info.update(outcome_code=outcome, left_area=left_area, berth_distance=d.copy(), command=commands,
+                    thrusters=sim.thruster_state(), pose=sensed["pose"].copy(), steps=self.steps.copy())
+        return obs.copy(), reward, terminated, truncated, info

@@ -21,7 +21,7 @@ import math
 import mujoco
 import numpy as np
 
-from . import compose, hydrodynamics, vessel
+from . import _kernels, compose, hydrodynamics, vessel
 
 # Order of the hull's actuators, matching the action A = [f1, f2, f3, α1, α2] (paper eq. 1).
 THRUST_ACTUATORS = ("port_thrust", "starboard_thrust", "bow_thrust")
@@ -106,6 +106,16 @@ class HarbourSimulation:
             wind_speed=wind_speed, wind_direction=wind_direction)
         self._fromto = np.zeros(6)
         self.contact = np.zeros(n, dtype=bool)
+        # Views and constants resolved once: MjData attribute access costs 0.2-2 µs each.
+        self._qpos, self._qvel, self._act, self._ctrl = d.qpos, d.qvel, d.act, d.ctrl
+        self._geom_xpos = d.geom_xpos
+        self._thrust_gear = m.actuator_gear[self.thrust_act, 0].copy()
+        self._thrust_actadr_flat = self.thrust_actadr.ravel()
+        self._obstacle_geoms32 = self.obstacle_geoms.astype(np.int32)
+        self._hull_geoms32 = self.hull_geom.astype(np.int32)
+        self._sensed = {"obs": np.zeros((n, 9)), "pose": np.zeros((n, 3)), "nu": np.zeros((n, 3)),
+                        "berth_distance": np.zeros(n), "speed": np.zeros(n),
+                        "obstacle_point": np.zeros((n, 2)), "obstacle_distance": np.zeros(n)}
         self.set_state(np.arange(n), np.zeros((n, 6)))
         self.refresh()
 
@@ -153,10 +163,10 @@ class HarbourSimulation:
 
     def thruster_state(self) -> np.ndarray:
         """(n, 5) actual [f1, f2, f3 (N), α1, α2 (rad)] after lag and slew."""
-        d = self.data
-        f = d.act[self.thrust_actadr] * self.model.actuator_gear[self.thrust_act, 0]
-        alpha = d.qpos[self.az_qpos_adr]
-        return np.concatenate([f, alpha], axis=1)
+        out = np.empty((self.n, 5))
+        out[:, :3] = self._act[self.thrust_actadr] * self._thrust_gear
+        out[:, 3:] = self._qpos[self.az_qpos_adr]
+        return out
 
     # ------------------------------------------------------------- actuation
     def command(self, commands: np.ndarray, hulls=None) -> None:
@@ -166,14 +176,12 @@ class HarbourSimulation:
         becomes a rate command for the slew-limited reference: the rate that reaches
         the commanded angle at the end of the control step, clipped to ±slew rate.
         """
-        d = self.data
         idx = slice(None) if hulls is None else np.asarray(hulls)
         commands = np.asarray(commands, dtype=np.float64).reshape(-1, 5)
-        thrust_act = self.thrust_act[idx]
-        d.ctrl[thrust_act] = commands[:, :3] / self.model.actuator_gear[thrust_act, 0]
-        ref = d.act[self.slew_actadr[idx]]
-        rate = (commands[:, 3:] - ref) / self.control_dt
-        d.ctrl[self.slew_act[idx]] = np.clip(rate, -self.slew_rate, self.slew_rate)
+        ctrl = self._ctrl
+        ctrl[self.thrust_act[idx]] = commands[:, :3] / self._thrust_gear[idx]
+        rate = (commands[:, 3:] - self._act[self.slew_actadr[idx]]) / self.control_dt
+        ctrl[self.slew_act[idx]] = np.clip(rate, -self.slew_rate, self.slew_rate)
 
     # -------------------------------------------------------------- stepping
     def step(self) -> None:
@@ -213,6 +221,19 @@ class HarbourSimulation:
         Beyond ``sensor_range`` the distance saturates and the point is NaN.
         """
         m, d = self.model, self.data
+        if _kernels.AVAILABLE:
+            hg = self._hull_geoms32 if hulls is None else self._hull_geoms32[np.atleast_1d(hulls)]
+            dist = np.empty(len(hg))
+            point = np.empty((len(hg), 2))
+            _kernels.nearest_obstacles(m._address, d._address, hg, self._geom_xpos[hg, :2],
+                                       self._obstacle_geoms32, self.obstacle_centre, self.obstacle_radius,
+                                       self.hull_radius, self.sensor_range, dist, point, self._fromto)
+            return dist, point
+        return self.nearest_obstacle_python(hulls)
+
+    def nearest_obstacle_python(self, hulls=None) -> tuple[np.ndarray, np.ndarray]:
+        """Reference implementation of ``nearest_obstacle`` through the Python bindings."""
+        m, d = self.model, self.data
         hulls = np.arange(self.n) if hulls is None else np.atleast_1d(hulls)
         centres = d.geom_xpos[self.hull_geom[hulls], :2]
         gap = np.linalg.norm(centres[:, None, :] - self.obstacle_centre[None], axis=2)
@@ -238,32 +259,15 @@ class HarbourSimulation:
         return dist, point
 
     def observe(self) -> dict[str, np.ndarray]:
-        """Everything the task and the observation need, per hull."""
-        pose = self.pose()
-        nu = self.body_velocity()
-        x, y, psi = pose.T
-        c, s = np.cos(psi), np.sin(psi)
-        dx, dy = self.berth_xy[0] - x, self.berth_xy[1] - y
+        """Everything the task and the observation need, per hull (arrays reused between calls)."""
+        out = self._sensed
         d_o, p_o = self.nearest_obstacle()
-        bearing = np.arctan2(p_o[:, 1] - y, p_o[:, 0] - x) - psi
-        bearing = np.where(np.isnan(bearing), 0.0, wrap_angle(bearing))
-        obs = np.stack([
-            c * dx + s * dy,  # x̃: berth ahead (m)
-            -s * dx + c * dy,  # ỹ: berth to port (m)
-            wrap_angle(self.berth_heading - psi),  # ψ̃ (rad)
-            nu[:, 0], nu[:, 1], nu[:, 2],  # u, v (m/s), r (rad/s)
-            self.contact.astype(np.float64),  # l
-            d_o,  # d_o (m)
-            bearing,  # ψ̃_o (rad)
-        ], axis=1)
-        return {
-            "obs": obs,
-            "pose": pose,
-            "nu": nu,
-            "berth_distance": np.hypot(dx, dy),
-            "speed": np.hypot(nu[:, 0], nu[:, 1]),
-            "obstacle_point": p_o,
-        }
+        out["obstacle_distance"][:] = d_o
+        out["obstacle_point"][:] = p_o
+        _kernels.observe(self._qpos, self._qvel, self.qpos_adr, self.dof_adr, self.berth_xy[0],
+                         self.berth_xy[1], self.berth_heading, self.contact, d_o, p_o, out["obs"],
+                         out["pose"], out["nu"], out["berth_distance"], out["speed"])
+        return out
 
     # ------------------------------------------------------------- starting
     def sample_start(self, rng: np.random.Generator, hull: int, *, max_distance: float,

@@ -32,8 +32,8 @@ Outcomes (``info["outcome"]``): ``docked`` when d ≤ ``position_tolerance``,
 |ψ̃| ≤ ``heading_tolerance`` and U ≤ ``speed_tolerance`` at the end of a
 control step; ``crashed`` on any contact between the hull and an obstacle
 (``l = 1``); ``timeout`` when ``max_episode_steps`` pass or the vessel leaves
-the operating area (``d > max_berth_distance``), the latter terminating with
-``r_left_area``. ``running`` otherwise.
+the operating area (``d > max_berth_distance`` or outside the harbour's water
+bounds), the latter terminating with ``r_left_area``. ``running`` otherwise.
 """
 
 from __future__ import annotations

@@ -254,3 +254,32 @@ def test_rgb_array_render_headless():
     assert img.shape == (120, 160, 3) and img.dtype == np.uint8
     assert img.std() > 1.0  # not a blank frame
     e.close()
+
+
+def test_compiled_nearest_obstacle_equals_python_bindings(env):
+    rng = np.random.default_rng(8)
+    sim = env.sim
+    for seed in range(40):
+        env.reset(seed=seed)
+        sim.set_state([0], np.r_[sim.pose()[0, :2] + rng.normal(0, 5, 2), rng.uniform(-3, 3), 0, 0, 0][None])
+        sim.refresh()
+        d1, p1 = sim.nearest_obstacle()
+        d2, p2 = sim.nearest_obstacle_python()
+        np.testing.assert_allclose(d1, d2, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p1, p2, rtol=0, atol=1e-12)
+
+
+def test_leaving_the_water_bounds_ends_the_episode():
+    e = AsvDockingEnv()
+    xmin, ymin, xmax, ymax = e.sim.harbour.bounds
+    # Just inside the northern bound, steaming north at 5 m/s.
+    x = e.sim.berth_xy[0]
+    e.reset(options={"start": [x, ymax - 3.0, math.pi / 2, 5.0, 0.0, 0.0]})
+    info = {}
+    for _ in range(20):
+        _, _, term, trunc, info = e.step(np.array([1.0, 1.0, 0, 0, 0]))
+        if term or trunc:
+            break
+    assert term and info["left_area"] and info["outcome"] == "timeout"
+    assert info["reward_terminal"] == e.task.r_left_area
+    e.close()

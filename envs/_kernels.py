@@ -39,7 +39,8 @@ _geom_distance = _load_geom_distance()
 AVAILABLE = _geom_distance is not None
 
 if AVAILABLE:
-    @numba.njit(cache=True, nogil=True)
+    # Not cached: numba cannot cache a function holding a ctypes pointer (compiles in ~1 s).
+    @numba.njit(cache=False, nogil=True)
     def nearest_obstacles(model_addr, data_addr, hull_geoms, hull_centres, obstacle_geoms,
                           obstacle_centre, obstacle_radius, hull_radius, sensor_range,
                           out_dist, out_point, fromto):

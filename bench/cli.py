@@ -3,6 +3,7 @@
 Subcommands (more arrive with the agents and bench issues):
 
 * ``demo``       one docking episode with the scripted controller: outcome + map PNG
+* ``train``      train the TorchRL PPO docking agent (``agents/train.py``; ``--help`` there)
 * ``bench-env``  environment speed benchmark (``bench/bench_env.py``)
 * ``bench-lmt``  linear model tree against its peers (``bench/bench_lmt.py``)
 """
@@ -49,6 +50,12 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from agents import train
+
+    return train.main(args.rest)
+
+
 def _bench_env(args: argparse.Namespace) -> int:
     from bench import bench_env
 
@@ -69,14 +76,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="results/demo")
     p.set_defaults(func=_demo)
+    p = sub.add_parser("train", help="train the PPO agent (arguments go to agents.train: dockbench train --help)",
+                       add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_train)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
     p.set_defaults(func=_bench_env)
     p = sub.add_parser("bench-lmt", help="linear model tree against its peers")
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=_bench_lmt)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in _FORWARDED:  # these own their argument parsers
+        return int(_FORWARDED[argv[0]](argparse.Namespace(rest=argv[1:])) or 0)
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)
+
+
+_FORWARDED = {"train": _train, "bench-lmt": _bench_lmt}
 
 
 if __name__ == "__main__":

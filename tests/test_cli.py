@@ -1,0 +1,26 @@
+"""The command line: the README's main job (demo) and the env benchmark's quick size."""
+
+from __future__ import annotations
+
+import json
+
+from bench import bench_env, cli
+
+
+def test_demo_docks_and_writes_a_map(tmp_path, capsys):
+    assert cli.main(["demo", "--seed", "0", "--out", str(tmp_path)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["outcome"] in ("docked", "crashed", "timeout")
+    # The scripted controller docks from this start (a regression guard on env + controller).
+    assert summary["outcome"] == "docked" and 200 < summary["steps"] < 1500
+    png = tmp_path / "map.png"
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_env_quick_writes_table(tmp_path):
+    assert bench_env.main(["--quick", "--out", str(tmp_path)]) == 0
+    md = (tmp_path / "benchmark.md").read_text()
+    record = json.loads((tmp_path / "benchmark.json").read_text())
+    assert "single env" in md and "batched env, 4 vessels" in md
+    assert record["provenance"]["command"].startswith("python -m bench.bench_env")
+    assert all(float(r["rate"].replace(",", "")) > 0 for r in record["rows"])

@@ -26,6 +26,7 @@ class EnvConfig:
     num_envs: int = 32  # vessels in one MuJoCo model (AsvDockingVectorEnv)
     kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
     task: dict = field(default_factory=dict)  # DockingTask overrides (reward weights), passed as task=DockingTask(**task)
+    reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
     # Curriculum on the start distance: max_start_distance grows linearly from
@@ -47,7 +48,7 @@ class OptimConfig:
     lr: float = 3e-4
     anneal_lr: bool = True  # linear decay to 0 over total_frames
     eps: float = 1e-5  # Adam epsilon
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = 0.5  # clipped separately for the actor and the critic parameters
     epochs: int = 5  # passes over each batch
     minibatch_size: int = 1024
     threads: int = 2  # torch threads while optimising
@@ -122,6 +123,7 @@ class TrainConfig:
         need(c.loss.entropy_coeff >= 0, "loss.entropy_coeff", ">= 0")
         need(c.loss.loss_critic_type in ("l1", "l2", "smooth_l1"), "loss.loss_critic_type", "l1, l2, smooth_l1")
         need(c.loss.hidden >= 1, "loss.hidden", "integer >= 1")
+        need(c.env.reward_scale > 0, "env.reward_scale", "> 0")
         need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")

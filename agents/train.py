@@ -83,7 +83,7 @@ class Trainer:
                  command: str | None = None):
         from tensordict.nn import set_composite_lp_aggregate
         from torchrl.collectors import Collector
-        from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+        from torchrl.envs import Compose, ObservationNorm, RewardScaling, RewardSum, StepCounter, TransformedEnv
         from torchrl.objectives import ClipPPOLoss
         from torchrl.objectives.value import GAE
 
@@ -100,7 +100,10 @@ class Trainer:
         self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs, task=cfg.env.task)
         self.base_env.set_seed(cfg.seed)
         self.obs_norm = ObservationNorm(in_keys=["observation"], standard_normal=True)
-        self.env = TransformedEnv(self.base_env, Compose(self.obs_norm, StepCounter(), RewardSum()))
+        transforms = [self.obs_norm, StepCounter(), RewardSum()]  # RewardSum before scaling: raw returns logged
+        if cfg.env.reward_scale != 1.0:
+            transforms.append(RewardScaling(loc=0.0, scale=cfg.env.reward_scale))
+        self.env = TransformedEnv(self.base_env, Compose(*transforms))
         if resume_payload is None:
             self.obs_norm.init_stats(num_iter=cfg.env.obs_norm_steps * cfg.env.num_envs, reduce_dim=(0, 1),
                                      cat_dim=1)
@@ -124,6 +127,8 @@ class Trainer:
                                 critic_coeff=cfg.loss.critic_coeff, loss_critic_type=cfg.loss.loss_critic_type,
                                 normalize_advantage=cfg.loss.normalize_advantage, functional=False)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.optim.lr, eps=cfg.optim.eps)
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
         self.collector = Collector(self.env, self.actor, frames_per_batch=cfg.collector.frames_per_batch,
                                    total_frames=-1, auto_register_policy_transforms=False)
 
@@ -191,7 +196,9 @@ class Trainer:
                     total = total + out["loss_entropy"]
                 self.optim.zero_grad(set_to_none=True)
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), cfg.optim.max_grad_norm)
+                # Separately: a large critic gradient must not shrink the actor's step.
+                torch.nn.utils.clip_grad_norm_(self._actor_params, cfg.optim.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.optim.max_grad_norm)
                 self.optim.step()
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction", "kl_approx"):
                     if k in out.keys():

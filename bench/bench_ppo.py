@@ -1,0 +1,184 @@
+"""PPO speed benchmark: TorchRL agent end to end (collection / optimisation split) vs Stable-Baselines3.
+
+Same env (AsvDocking-v0 batched, ``num_envs`` vessels in one process), same
+network (9 → 400 → 400 → 5 actor, 400 × 400 critic, ReLU), same PPO settings
+(frames per batch, epochs, minibatch, γ, λ, clip, lr): TorchRL with the
+chosen thread settings (``collector.threads`` / ``optim.threads``) and
+variants, then SB3 PPO (observation normalisation by VecNormalize; its policy is
+a clipped, not tanh-squashed, Gaussian: SB3's ``squash_output`` needs gSDE).
+Success after equal frames: both deterministic policies on the same fixed
+starts.
+
+    python -m bench.bench_ppo [--quick] [--frames N] [--eval-episodes N] [--seed S]
+
+Writes ``results/ppo/bench_ppo.{json,md}`` with the command, seed and git revision.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def torchrl_run(frames: int, overrides: list[str], eval_episodes: int, seed: int, warmup_batches: int = 1) -> dict:
+    from agents.config import TrainConfig
+    from agents.train import Trainer
+
+    cfg = TrainConfig().override([f"collector.total_frames={frames}", f"seed={seed}", "logging.progress_bar=false",
+                                  "logging.tensorboard=false", f"logging.eval_episodes={eval_episodes}",
+                                  f"logging.eval_every_frames={frames}", f"checkpoint.every_frames={frames}",
+                                  *overrides]).validate()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ppo_"))
+    try:
+        t0 = time.perf_counter()
+        tr = Trainer(cfg, tmp)
+        setup = time.perf_counter() - t0
+        res = tr.run()
+        tr.close()
+        with open(tmp / "progress.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    rows = rows[warmup_batches:]  # first batch carries one-off costs (allocation, first kernels)
+    coll = sum(float(r["collect_s"]) for r in rows)
+    opt = sum(float(r["optim_s"]) for r in rows)
+    n = sum(cfg.collector.frames_per_batch for _ in rows)
+    ev = res["last_eval"]
+    return {"frames": frames, "timed_frames": n, "fps": n / (coll + opt), "collect_fps": n / coll,
+            "collect_share": coll / (coll + opt), "optim_us_per_sample_epoch": opt / (n * cfg.optim.epochs) * 1e6,
+            "setup_s": setup, "success": ev["success"], "crash": ev["crash"], "timeout": ev["timeout"],
+            "eval_return": ev["return"]}
+
+
+def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+    from torch import nn
+
+    from agents.config import TrainConfig
+    from agents.evaluate import Evaluator, draw_starts
+    from agents.sb3_adapter import AsvDockingSB3VecEnv
+
+    c = TrainConfig()
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    n_envs = c.env.num_envs
+    venv = VecNormalize(AsvDockingSB3VecEnv(n_envs, c.env.env_id, c.env.kwargs, c.env.task, seed=seed),
+                        norm_obs=True, norm_reward=False, clip_obs=1e6, gamma=c.loss.gamma)
+
+    class Split(BaseCallback):
+        """Wall time of rollouts vs the rest (SB3's train())."""
+
+        def __init__(self):
+            super().__init__()
+            self.collect = 0.0
+            self.total0 = None
+
+        def _on_rollout_start(self):
+            self._t = time.perf_counter()
+            if self.total0 is None:
+                self.total0 = self._t
+
+        def _on_rollout_end(self):
+            self.collect += time.perf_counter() - self._t
+
+        def _on_step(self):
+            return True
+
+    lr0 = c.optim.lr
+    model = PPO("MlpPolicy", venv, n_steps=c.collector.frames_per_batch // n_envs, batch_size=c.optim.minibatch_size,
+                n_epochs=c.optim.epochs, gamma=c.loss.gamma, gae_lambda=c.loss.lmbda, clip_range=c.loss.clip_epsilon,
+                ent_coef=c.loss.entropy_coeff, vf_coef=c.loss.critic_coeff, max_grad_norm=c.optim.max_grad_norm,
+                learning_rate=lambda progress: lr0 * progress, seed=seed, device="cpu", verbose=0,
+                policy_kwargs=dict(net_arch=dict(pi=[c.loss.hidden] * 2, vf=[c.loss.hidden] * 2),
+                                   activation_fn=nn.ReLU, log_std_init=c.loss.init_log_std,
+                                   optimizer_kwargs=dict(eps=c.optim.eps)))
+    cb = Split()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=frames, callback=cb)
+    wall = time.perf_counter() - t0
+    starts = draw_starts(c.env.env_id, eval_episodes, c.logging.eval_seed, c.env.kwargs, c.env.task)
+    ev = Evaluator(c.env.env_id, starts, c.env.kwargs, c.env.task)
+
+    def act(obs):
+        a, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+        return np.clip(a, -1, 1)
+
+    r = ev.run(act)
+    ev.close()
+    venv.close()
+    done = model.num_timesteps
+    return {"frames": done, "timed_frames": done, "fps": done / wall, "collect_fps": done / cb.collect,
+            "collect_share": cb.collect / wall, "optim_us_per_sample_epoch": (wall - cb.collect) / (done * c.optim.epochs) * 1e6,
+            "setup_s": 0.0, "success": r["success_rate"], "crash": r["crash_rate"], "timeout": r["timeout_rate"],
+            "eval_return": r["mean_return"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench._results import markdown_table, provenance, write_atomic, write_json
+
+    p = argparse.ArgumentParser(prog="python -m bench.bench_ppo", description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="few frames, one variant (smoke)")
+    p.add_argument("--frames", type=int, default=None, help="frames per configuration (default 163840)")
+    p.add_argument("--eval-episodes", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-sb3", action="store_true")
+    p.add_argument("--out", default=str(ROOT / "results" / "ppo"))
+    args = p.parse_args(argv)
+    frames = args.frames or (16384 if args.quick else 163840)
+    ev_n = 8 if args.quick else args.eval_episodes
+    variants = [("TorchRL (chosen: collect 1 thread, learn 2 threads)", []),
+                ("TorchRL, learn 1 thread", ["optim.threads=1"]),
+                ("TorchRL, learn 2 threads + bf16 autocast", ["optim.autocast_bf16=true"]),
+                ("TorchRL, 64 vessels x 64 steps", ["env.num_envs=64"])]
+    if args.quick:
+        variants = variants[:1]
+    results = []
+    for name, ov in variants:
+        r = torchrl_run(frames, ov, ev_n, args.seed)
+        results.append({"name": name, "overrides": ov, **r})
+        print(json.dumps(results[-1]), flush=True)
+    if not args.no_sb3:
+        r = sb3_run(frames, ev_n, args.seed, threads=2)
+        results.append({"name": "Stable-Baselines3 PPO (same env/net/settings, 2 threads)", "overrides": [], **r})
+        print(json.dumps(results[-1]), flush=True)
+    header = ["configuration", "frames/s end to end", "collection frames/s", "collection share",
+              "learner µs/sample-epoch", f"success ({ev_n} starts)", "crash", "timeout"]
+    rows = [[r["name"], f"{r['fps']:.0f}", f"{r['collect_fps']:.0f}", f"{100 * r['collect_share']:.0f} %",
+             f"{r['optim_us_per_sample_epoch']:.1f}", f"{r['success']:.2f}", f"{r['crash']:.2f}", f"{r['timeout']:.2f}"]
+            for r in results]
+    table = markdown_table(header, rows)
+    prov = provenance(["python", "-m", "bench.bench_ppo", *(sys.argv[1:] if argv is None else argv)], seed=args.seed,
+                      frames_per_configuration=frames, load_average=os.getloadavg())
+    out = Path(args.out)
+    stem = "bench_ppo_quick" if args.quick else "bench_ppo"
+    write_json(out / f"{stem}.json", {**prov, "results": results})
+    md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n{table}\n\n"
+          f"Each configuration trains {frames} frames from scratch (first batch excluded from timing); "
+          f"success = deterministic policy on {ev_n} fixed starts after those frames.\n"
+          f"Load average at the end (other helpers share the 2 cores): {os.getloadavg()[0]:.1f}.\n\n"
+          f"Command: `{prov['command']}`  \nSeed: {args.seed}  \nGit revision: {prov['git_revision']}  \n"
+          f"Date: {prov['date_utc']}\n")
+    write_atomic(out / f"{stem}.md", md)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

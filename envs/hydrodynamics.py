@@ -72,8 +72,9 @@ N hulls in one model (the batched env): one applier with the joint prefix of
 each hull; a numba kernel loops over hulls (N = 1 uses a math-module closure;
 both do the same operations in the same order, so a hull steps bit-identically
 alone or batched). Measured on this 2-core machine (busy, best of 3): mj_step
-of vessel.xml alone 3.2-3.6 µs, +4.5 µs with the forces (scalar path, either
-way of applying); 16 hulls ~8 µs of forces per physics step for all of them.
+of vessel.xml alone 3.2-3.6 µs (idle machine), +4.5-7 µs with the forces
+(kernel ~1.5 µs below the closure; ctypes dispatch ~0.8 µs above ``step``);
+16 hulls ~8-16 µs of forces per physics step for all of them.
 """
 
 from __future__ import annotations
@@ -264,8 +265,10 @@ def _hull_forces_kernel(qpos, qvel, f_act, f_app, f_pas, psi_adr, dof_adr, cur, 
 try:  # compiled once per machine (cache=True); the pure-Python kernel is the fallback
     import numba as _numba
     _hull_forces = _numba.njit(cache=True, nogil=True)(_hull_forces_kernel)
+    HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     _hull_forces = _hull_forces_kernel
+    HAVE_NUMBA = False
 
 
 # ------------------------------------------------------------ the applier
@@ -298,13 +301,14 @@ class HullHydrodynamics:
     ``prefixes``: the joint-name prefix of each hull ("" for vessel.xml alone). Per-hull
     disturbances: ``set_disturbance`` (current and wind, speed m/s and the direction they
     move towards, rad CCW from east). Then either ``step(data, nstep)`` (no global state) or
-    ``bind(data)`` + ``install()`` and plain ``mj_step``. ``force_vectorised`` uses the N-hull
-    kernel for one hull too (tests).
+    ``bind(data)`` + ``install()`` and plain ``mj_step``. ``path``: "kernel" (the compiled N-hull
+    loop), "scalar" (math-module closure, N = 1 only) or "auto" (kernel when numba is present:
+    measured faster than the closure even for one hull, ~5.5 vs ~7 µs a step here; bit-identical).
     """
 
     def __init__(self, model: mujoco.MjModel, prefixes=("",), params: VesselParams = GUNNERUS, *,
                  current_speed=0.0, current_direction=0.0, wind_speed=0.0, wind_direction=0.0,
-                 force_vectorised: bool = False):
+                 path: str = "auto"):
         if isinstance(prefixes, str):
             prefixes = (prefixes,)
         prefixes = list(prefixes)
@@ -319,7 +323,11 @@ class HullHydrodynamics:
         self.dof_adr = np.array([h.dof for h in idx], dtype=np.int64)
         self.psi_adr = self.qpos_adr[:, 2].copy()
         self._check_model()
-        self._scalar = (n == 1) and not force_vectorised
+        if path not in ("auto", "kernel", "scalar"):
+            raise ValueError(f"path must be 'auto', 'kernel' or 'scalar', got {path!r}")
+        if path == "scalar" and n != 1:
+            raise ValueError(f"the scalar path serves one hull; this applier has {n}")
+        self._scalar = path == "scalar" or (path == "auto" and n == 1 and not HAVE_NUMBA)
         self._cur = np.zeros((n, 2))  # world current velocity (m/s)
         self._wind = np.zeros((n, 2))  # world wind velocity (m/s)
         self._speed_dir = {"current": np.zeros((n, 2)), "wind": np.zeros((n, 2))}  # (speed, direction)
@@ -333,6 +341,12 @@ class HullHydrodynamics:
     # -- model consistency and the constant matrices
     def _check_model(self) -> None:
         m, p = self.model, self.params
+        for i, prefix in enumerate(self.prefixes):
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, prefix + "x")
+            b = m.jnt_bodyid[jid]
+            if m.body_parentid[b] != 0 or not np.allclose(m.body_quat[b], [1, 0, 0, 0], atol=1e-12):
+                raise ValueError(f"hull {prefix!r} must be a child of the world with an unrotated frame "
+                                 "(slides along world x, y; current and wind directions are world angles)")
         arm = m.dof_armature[self.dof_adr]  # (n, 3)
         if not np.all(arm[:, 0] == arm[:, 1]):
             raise ValueError("armature on slides x and y must be equal (isotropic added mass), got "

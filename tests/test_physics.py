@@ -502,7 +502,7 @@ def test_vectorised_hulls_equal_scalar_single_hulls(model_path):
         m1, d1 = load(model_path)
         set_body_state(d1, starts[i])
         h1 = hy.HullHydrodynamics(m1, [""], current_speed=cur[i][0], current_direction=cur[i][1],
-                                  wind_speed=wind[i][0], wind_direction=wind[i][1])
+                                  wind_speed=wind[i][0], wind_direction=wind[i][1], path="scalar")
         assert h1._scalar
         singles.append((m1, d1, h1))
     hv = hy.HullHydrodynamics(mm, [f"hull{i}/" for i in range(n)])
@@ -526,11 +526,11 @@ def test_vectorised_hulls_equal_scalar_single_hulls(model_path):
         np.testing.assert_array_equal(dm.qpos[5 * i:5 * i + 5], d1.qpos)
         np.testing.assert_array_equal(dm.qvel[5 * i:5 * i + 5], d1.qvel)
     assert np.abs(singles[0][1].qpos[:2] - singles[2][1].qpos[:2]).max() > 10.0
-    # the vectorised path for one hull (force_vectorised) agrees with the scalar one too
+    # the kernel path for one hull (the default with numba) agrees with the scalar one too
     m1, d1 = load(model_path)
     m2, d2 = load(model_path)
-    ha = hy.HullHydrodynamics(m1, [""], wind_speed=8.0, current_speed=0.5)
-    hb = hy.HullHydrodynamics(m2, [""], wind_speed=8.0, current_speed=0.5, force_vectorised=True)
+    ha = hy.HullHydrodynamics(m1, [""], wind_speed=8.0, current_speed=0.5, path="scalar")
+    hb = hy.HullHydrodynamics(m2, [""], wind_speed=8.0, current_speed=0.5, path="kernel")
     assert ha._scalar and not hb._scalar
     for d in (d1, d2):
         d.qvel[:3] = [2.0, -1.0, 0.1]
@@ -550,6 +550,12 @@ def test_bad_models_and_inputs_raise(model_path):
         h.set_disturbance(current_speed=-1.0)
     with pytest.raises(ValueError, match="finite"):
         h.set_disturbance(wind_speed=float("nan"))
+    with pytest.raises(ValueError, match="path must be"):
+        hy.HullHydrodynamics(m, [""], path="fast")
+    with pytest.raises(ValueError, match="scalar path serves one hull"):
+        hy.HullHydrodynamics(_multi_hull_model(model_path, 2), ["hull0/", "hull1/"], path="scalar")
+    with pytest.raises(ValueError, match="hull indices"):
+        h.set_disturbance(wind_speed=1.0, hulls=[3])
     m.dof_armature[1] = 1.0
     with pytest.raises(ValueError, match="armature on slides"):
         hy.HullHydrodynamics(m, [""])

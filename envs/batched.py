@@ -1,9 +1,13 @@
 """The batched AsvDocking env: N vessels in one MuJoCo model, one call steps all.
 
-Route: every hull lives in one ``MjModel`` (``compose.build_scene(n_hulls=N)``)
-with hull-hull contacts disabled and the hydrodynamics vectorised over hulls
-in one ``mjcb_passive`` call, so a physics step costs one ``mj_step`` for all
-vessels. Each vessel keeps its own random generator, seeded ``seed + i`` as
+Route: hulls share MuJoCo models (``compose.build_scene(n_hulls=K)``) with
+hull-hull contacts disabled and the hydrodynamics vectorised over the hulls
+of a model in one ``mjcb_passive`` call, so a physics step costs one
+``mj_step`` per model. A model holds at most ``hulls_per_model`` hulls
+(default 32): each thruster is a site transmission whose ``mj_transmission``
+cost grows with the model's dof count, so one model of N hulls costs O(N²)
+per step (measured: 2-3 µs per hull at 16 hulls, 18-30 µs at 256); N vessels
+use ceil(N / hulls_per_model) models. Each vessel keeps its own random generator, seeded ``seed + i`` as
 gymnasium's own vector envs do, so vessel i reproduces the single env reset
 with ``seed + i`` step for step (tested).
 
@@ -35,7 +39,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
     """
 
     def __init__(self, num_envs: int, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None, **kwargs):
+                 render_mode: str | None = None, hulls_per_model: int = 32, **kwargs):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         try:
@@ -45,10 +49,15 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                              f"got {autoreset_mode!r}") from None
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if int(hulls_per_model) != hulls_per_model or hulls_per_model < 1:
+            raise ValueError(f"hulls_per_model must be an integer >= 1, got {hulls_per_model!r}")
         self.config = DockingConfig.from_kwargs(**kwargs)
         self.num_envs = int(num_envs)
-        self.episodes = self.config.build(self.num_envs)
-        self.sim = self.episodes.sim
+        k = int(hulls_per_model)
+        bounds = list(range(0, self.num_envs, k)) + [self.num_envs]
+        self.slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        self.chunks = [self.config.build(sl.stop - sl.start) for sl in self.slices]
+        self.sim = self.chunks[0].sim  # the first model: rendering, geometry
         self.single_observation_space, self.single_action_space = self.config.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -93,29 +102,66 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(f"options['starts'] must have one entry per vessel ({n}), got {len(given)}")
             starts = [None if s is None else parse_start(s, f"options['starts'][{i}]")
                       for i, s in enumerate(given)]
-        hulls = np.flatnonzero(mask)
-        sensed = self.episodes.reset(hulls, [self._rngs[h] for h in hulls],
-                                     None if starts is None else [starts[h] for h in hulls])
-        self._needs_reset[hulls] = False
-        info = {"start": self.episodes.starts.copy(), "_start": mask.copy()}
-        return sensed["obs"].astype(np.float32), info
+        obs = np.zeros((n, 9))
+        for sl, ep in zip(self.slices, self.chunks):
+            hulls = np.flatnonzero(mask[sl])
+            if hulls.size:
+                glob = hulls + sl.start
+                ep.reset(hulls, [self._rngs[h] for h in glob],
+                         None if starts is None else [starts[h] for h in glob])
+            obs[sl] = ep.sim.observe()["obs"]
+        self._needs_reset[mask] = False
+        info = {"start": self.starts, "_start": mask.copy()}
+        return obs.astype(np.float32), info
+
+    @property
+    def starts(self) -> np.ndarray:
+        """(N, 6) start [x, y, psi, u, v, r] of each vessel's current episode."""
+        return np.concatenate([ep.starts for ep in self.chunks])
+
+    @property
+    def steps(self) -> np.ndarray:
+        """(N,) control steps taken in each vessel's current episode."""
+        return np.concatenate([ep.steps for ep in self.chunks])
+
+    def set_max_start_distance(self, metres: float) -> None:
+        """Curriculum hook: later random starts lie at most ``metres`` from the berth (≥ min + 1 m)."""
+        if not np.isfinite(metres) or metres <= 0:
+            raise ValueError(f"max start distance must be finite and > 0 m, got {metres!r}")
+        for ep in self.chunks:
+            lo = ep.start_kwargs["min_distance"]
+            ep.start_kwargs["max_distance"] = float(max(metres, lo + 1.0))
+
+    def poses(self) -> np.ndarray:
+        """(N, 3) world pose [x, y, psi] of each vessel."""
+        return np.concatenate([ep.sim.pose() for ep in self.chunks])
+
+    def _reset_hulls(self, glob: np.ndarray, obs: np.ndarray) -> None:
+        """Autoreset the vessels ``glob`` (global indices) from their own generators; write their obs."""
+        for sl, ep in zip(self.slices, self.chunks):
+            sel = glob[(glob >= sl.start) & (glob < sl.stop)]
+            if sel.size:
+                sensed = ep.reset(sel - sl.start, [self._rngs[h] for h in sel])
+                obs[sel] = sensed["obs"][sel - sl.start]
 
     def step(self, actions):
         a = check_actions(actions, (self.num_envs, 5))
         n = self.num_envs
-        ep = self.episodes
         pending = np.flatnonzero(self._needs_reset)
         if self.autoreset_mode == AutoresetMode.DISABLED and pending.size:
             raise RuntimeError(f"vessels {pending.tolist()} ended their episodes; reset them with "
                                "reset(options={'reset_mask': mask}) before stepping (autoreset DISABLED)")
-        obs, reward, terminated, truncated, info = ep.step(a)
-        obs = obs.copy()
+        parts = [ep.step(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
+        obs = np.concatenate([p[0] for p in parts])
+        reward = np.concatenate([p[1] for p in parts])
+        terminated = np.concatenate([p[2] for p in parts])
+        truncated = np.concatenate([p[3] for p in parts])
+        info = {key: np.concatenate([p[4][key] for p in parts]) for key in parts[0][4]}
         outcome = info.pop("outcome_code")
         info["outcome"] = np.array([task_lib.OUTCOME_NAMES[c] for c in outcome], dtype=object)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and pending.size:
             # Those vessels were done at the previous step: this step only resets them.
-            sensed = ep.reset(pending, [self._rngs[h] for h in pending])
-            obs[pending] = sensed["obs"][pending]
+            self._reset_hulls(pending, obs)
             reward[pending] = 0.0
             terminated[pending] = False
             truncated[pending] = False
@@ -127,8 +173,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             info["final_obs"] = np.where(done[:, None], obs, 0.0).astype(np.float32)
             info["_final_obs"] = done.copy()
             info["final_info"] = {"outcome": info["outcome"].copy(), "_outcome": done.copy()}
-            sensed = ep.reset(ended, [self._rngs[h] for h in ended])
-            obs[ended] = sensed["obs"][ended]
+            self._reset_hulls(ended, obs)
             self._needs_reset[:] = False
         for key in list(info):
             if not key.startswith("_") and key not in ("final_info",):
@@ -148,5 +193,5 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        if getattr(self, "sim", None) is not None:
-            self.sim.close()
+        for ep in getattr(self, "chunks", []):
+            ep.sim.close()

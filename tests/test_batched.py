@@ -16,9 +16,11 @@ def _actions(n_steps, n, seed=0):
 
 
 def test_trajectories_identical_to_single_env():
-    n, steps, seed = 4, 120, 40
+    n, steps, seed = 5, 120, 40
     actions = _actions(steps, n)
-    vec = AsvDockingVectorEnv(n, autoreset_mode=AutoresetMode.DISABLED)
+    # 5 vessels in models of 2 hulls: three models, the last with one hull.
+    vec = AsvDockingVectorEnv(n, autoreset_mode=AutoresetMode.DISABLED, hulls_per_model=2)
+    assert len(vec.chunks) == 3
     obs_v, _ = vec.reset(seed=seed)
     traj_v, rew_v, done_v = [obs_v], [], np.zeros(n, dtype=bool)
     ended_at = np.full(n, steps)
@@ -58,10 +60,10 @@ def test_per_vessel_reset_leaves_others_alone():
     obs, info = vec.reset(seed=1)
     for a in _actions(5, 3):
         obs, *_ = vec.step(a)
-    pose_before = vec.sim.pose().copy()
+    pose_before = vec.poses().copy()
     mask = np.array([False, True, False])
     obs2, info2 = vec.reset(options={"reset_mask": mask})
-    pose_after = vec.sim.pose()
+    pose_after = vec.poses()
     np.testing.assert_array_equal(pose_after[[0, 2]], pose_before[[0, 2]])
     np.testing.assert_array_equal(obs2[[0, 2]], obs[[0, 2]])
     assert not np.allclose(pose_after[1], pose_before[1])
@@ -71,10 +73,10 @@ def test_per_vessel_reset_leaves_others_alone():
 def test_reset_to_given_starts():
     vec = AsvDockingVectorEnv(2)
     vec.reset(seed=0)
-    starts = vec.episodes.starts.copy()
+    starts = vec.starts.copy()
     starts[0, 3:] = [1.5, 0.0, 0.0]
     vec.reset(options={"starts": [starts[0], None]})
-    np.testing.assert_allclose(vec.sim.pose()[0], starts[0, :3], atol=1e-12)
+    np.testing.assert_allclose(vec.poses()[0], starts[0, :3], atol=1e-12)
     with pytest.raises(ValueError, match="one entry per vessel"):
         vec.reset(options={"starts": [starts[0]]})
     vec.close()
@@ -90,7 +92,7 @@ def test_next_step_autoreset():
     assert trunc.all() and list(info["outcome"]) == ["timeout", "timeout"]
     obs, reward, term, trunc, info = vec.step(a)  # this step resets
     assert not (term | trunc).any() and np.all(reward == 0.0)
-    assert np.all(vec.episodes.steps == 0)
+    assert np.all(vec.steps == 0)
     vec.close()
 
 

@@ -49,8 +49,9 @@ Run:  python -m bench.bench_lmt [--quick] [--samples 100000,1000000]
       [--leaves 64,681,2048] [--out results/lmt]
 Rows are cached under ``--cache`` (default results/_scratch/lmt_cache,
 git-ignored) by a hash of their settings and data inputs, so a killed run
-resumes; ``--fresh`` recomputes. The report says at which git revision each
-row was computed.
+resumes; ``--fresh lmt,cart`` drops those groups' cached rows first (rerun
+without it to resume). The report says at which git revision each row was
+computed.
 """
 from __future__ import annotations
 
@@ -125,12 +126,13 @@ class Settings:
         s = cls(quick=quick, **kw)
         if quick:
             s.samples = [2_000, 8_000]
-            s.leaves = [4, 12, 32]
-            s.goal_leaves = 12
+            s.leaves = [4, 6, 16]
+            s.goal_leaves = 6
+            s.lineartree_max_bins = 10  # its minimum: 3x fewer refits per node
             s.n_test = 2_000
             s.min_samples_leaf = 20
             s.naive_n = 1_000
-            s.naive_leaves = [8]
+            s.naive_leaves = [6]
             s.lat_single_states = 300
             s.lat_batch_states = 2_000
             s.lat_torch_states = 100
@@ -331,6 +333,21 @@ class RowCache:
     def put(self, name: str, key: dict, row: dict) -> None:
         _atomic_write_text(self.path(name, key), json.dumps(row, indent=1, default=float))
 
+    def drop_groups(self, groups: set[str]) -> int:
+        """Delete every cached row of these groups (any settings); returns the count.
+        Done once at the start of a run, so a killed run resumes when it is
+        rerun without --fresh."""
+        n = 0
+        for p in self.root.glob("*.json"):
+            try:
+                g = json.loads(p.read_text()).get("group")
+            except (OSError, json.JSONDecodeError):
+                g = None
+            if "all" in groups or g in groups or g is None:
+                p.unlink(missing_ok=True)
+                n += 1
+        return n
+
 
 def mae_stats(pred: np.ndarray, Y: np.ndarray) -> dict:
     err = np.abs(np.asarray(pred, dtype=np.float64).reshape(Y.shape) - Y).mean(axis=0)
@@ -353,9 +370,9 @@ def fit_cart(X, Y, X_test, leaves, s: Settings) -> dict:
     Ys = (Y - mu) / sd
     model = DecisionTreeRegressor(max_leaf_nodes=leaves, min_samples_leaf=s.min_samples_leaf,
                                   random_state=s.seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.fit(X, Ys)
-    fit_s = time.perf_counter() - t0
+    fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     pred = model.predict(X_test) * sd + mu
     predict_s = time.perf_counter() - t0
@@ -366,7 +383,7 @@ def fit_cart(X, Y, X_test, leaves, s: Settings) -> dict:
             if c >= 0:
                 depth[c] = depth[i] + 1
     leaf_d = depth[tr.children_left < 0]
-    return {"pred": pred, "fit_s": fit_s, "predict_s": predict_s,
+    return {"pred": pred, "fit_s": fit_s, "cpu_s": cpu_s, "predict_s": predict_s,
             "n_leaves": int(model.get_n_leaves()), "depth_min": int(leaf_d.min()),
             "depth_max": int(leaf_d.max()), "threads": 1,
             "settings": {"max_leaf_nodes": leaves, "min_samples_leaf": s.min_samples_leaf,
@@ -389,13 +406,14 @@ def fit_lightgbm(X, Y, X_test, leaves, s: Settings) -> dict:
     lrs = [1e-12, 1.0]
     preds, n_leaves, dmin, dmax = [], [], [], []
     first_round_constant = True
-    fit_s = predict_s = 0.0
+    fit_s = cpu_s = predict_s = 0.0
     for k in range(Y.shape[1]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ds = lgb.Dataset(X, Y[:, k], params={"verbose": -1, "num_threads": 1})
         booster = lgb.train(params, ds, num_boost_round=2,
                             callbacks=[lgb.reset_parameter(learning_rate=lrs)])
         fit_s += time.perf_counter() - t0
+        cpu_s += time.process_time() - c0
         t0 = time.perf_counter()
         preds.append(booster.predict(X_test, num_threads=1))
         predict_s += time.perf_counter() - t0
@@ -406,7 +424,7 @@ def fit_lightgbm(X, Y, X_test, leaves, s: Settings) -> dict:
         n_leaves.append(len(lv))
         dmin.append(min(d for d, _ in lv))
         dmax.append(max(d for d, _ in lv))
-    return {"pred": np.stack(preds, axis=1), "fit_s": fit_s, "predict_s": predict_s,
+    return {"pred": np.stack(preds, axis=1), "fit_s": fit_s, "cpu_s": cpu_s, "predict_s": predict_s,
             "n_leaves": int(round(np.mean(n_leaves))), "n_leaves_per_output": n_leaves,
             "depth_min": int(min(dmin)), "depth_max": int(max(dmax)), "threads": 1,
             "first_round_tree_constant": bool(first_round_constant),
@@ -476,25 +494,33 @@ def lineartree_extrapolate(lt_rows: list[dict], n_target: int, depth: int) -> di
     base = min(base, key=lambda r: r["n_train"])
     A = np.array([[r["sum_node_samples"], r["n_nodes_searched"], r["n_train"] * r["n_nodes_searched"]]
                   for r in meas], dtype=float)
-    t = np.array([r["fit_s"] for r in meas])
     scale = A.max(axis=0)
     scale[scale == 0] = 1.0
-    coef, _ = nnls(A / scale, t)
-    coef = coef / scale
     K = base["n_nodes_searched"]
     S = base["sum_node_samples"] * n_target / base["n_train"]
-    est = float(coef @ np.array([S, K, n_target * K]))
     lo = max(at_target, key=lambda r: r["depth"])
     same_small = [r for r in meas if r["n_train"] == base["n_train"] and r["depth"] == lo["depth"]]
-    ratio_est = (lo["fit_s"] * base["fit_s"] / same_small[0]["fit_s"]) if same_small else None
-    resid = {f"d{r['depth']}_n{r['n_train']}": float(coef @ A[i] - t[i]) for i, r in enumerate(meas)}
-    return {"fit_s": est, "extrap_method": "cost model t = a*S + b*K + c*n*K (NNLS on measured runs)",
+    out = {"extrap_method": "cost model t = a*S + b*K + c*n*K (NNLS on measured runs)",
+           "assumed_K": int(K), "assumed_S": float(S), "leaves_assumed": base["n_leaves"],
+           "lower_bound_from": f"measured depth {lo['depth']} at n={n_target}"}
+    for field, tag in (("cpu_s", "cpu"), ("fit_s", "wall")):
+        t = np.array([r.get(field, r["fit_s"]) for r in meas])
+        coef, _ = nnls(A / scale, t)
+        coef = coef / scale
+        est = float(coef @ np.array([S, K, n_target * K]))
+        def g(r):
+            return r.get(field, r["fit_s"])
+        ratio = (g(lo) * g(base) / g(same_small[0])) if same_small else None
+        out[field] = est
+        out[f"{tag}_detail"] = {
             "coef": {"a_s_per_sample_node": float(coef[0]), "b_s_per_node": float(coef[1]),
                      "c_s_per_row_node": float(coef[2])},
-            "residuals_s": resid, "assumed_K": int(K), "assumed_S": float(S),
-            "ratio_estimate_s": ratio_est,
-            "lower_bound_s": float(lo["fit_s"]), "lower_bound_from": f"measured depth {lo['depth']} at n={n_target}",
-            "leaves_assumed": base["n_leaves"]}
+            "residuals_s": {f"d{r['depth']}_n{r['n_train']}": float(coef @ A[i] - t[i])
+                            for i, r in enumerate(meas)},
+            "ratio_estimate_s": ratio, "lower_bound_s": float(g(lo))}
+    out["lower_bound_s"] = out["cpu_detail"]["lower_bound_s"]
+    out["ratio_estimate_s"] = out["cpu_detail"]["ratio_estimate_s"]
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -563,14 +589,14 @@ def fit_lmt(X, Y, X_test, leaves, s: Settings, **over) -> dict:
     warm = lmt_warmup(s)
     params = lmt_params(s, leaves, **over)
     model = _lmt_cls()(**params)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.fit(X, Y)
-    fit_s = time.perf_counter() - t0
+    fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     pred = model.predict(X_test)
     predict_s = time.perf_counter() - t0
     all_params = {k: v for k, v in model.get_params().items()}
-    return {"pred": pred, "fit_s": fit_s, "predict_s": predict_s, "threads": 1,
+    return {"pred": pred, "fit_s": fit_s, "cpu_s": cpu_s, "predict_s": predict_s, "threads": 1,
             "warmup_compile_s": warm, **lmt_tree_stats(model),
             "settings": all_params, "_model": model}
 
@@ -735,11 +761,14 @@ def lat_ig(mlp, X: np.ndarray, n: int, steps: int) -> dict:
     from captum.attr import IntegratedGradients
     ig = IntegratedGradients(mlp)
     xs = torch.from_numpy(np.ascontiguousarray(X[:n], dtype=np.float32))
-    base = torch.zeros(1, N_FEATURES)
+    base = torch.zeros(N_OUTPUTS, N_FEATURES)
+    targets = list(range(N_OUTPUTS))
 
     def one(xi):
-        for k in range(N_OUTPUTS):
-            ig.attribute(xi, baselines=base, target=k, n_steps=steps)
+        # all 5 outputs in one call: the state repeated once per output, each
+        # row with its own target (same attributions as 5 calls, ~2x faster)
+        return ig.attribute(xi.expand(N_OUTPUTS, N_FEATURES), baselines=base, target=targets,
+                            n_steps=steps)
 
     one(xs[:1])
     t = np.empty(n)
@@ -748,8 +777,8 @@ def lat_ig(mlp, X: np.ndarray, n: int, steps: int) -> dict:
         a = time.perf_counter()
         one(xi)
         t[i] = time.perf_counter() - a
-    return _lat_summary(t, n, call=f"captum IntegratedGradients, n_steps={steps}, baseline 0, "
-                                   f"one call per output (5)")
+    return _lat_summary(t, n, call=f"captum IntegratedGradients(mlp).attribute(x repeated 5x, "
+                                   f"target=[0..4], n_steps={steps}, baseline 0): all 5 outputs in one call")
 
 
 def _mlp_fn(mlp):
@@ -817,14 +846,15 @@ class Runner:
         self.rev = git_revision()
         self.rows: dict[str, dict] = {}
         self.skipped: dict[str, str] = {}
-        self.fresh = set(args.fresh.split(",")) if args.fresh else set()
 
     def want(self, group: str) -> bool:
         return self.args.only is None or group in self.args.only
 
-    def row(self, name: str, group: str, key: dict, compute) -> dict | None:
+    def row(self, name: str, group: str, key: dict, compute, require=()) -> dict | None:
         key = {"row": name, "data": self.data.key, **key}
-        cached = None if ("all" in self.fresh or group in self.fresh) else self.cache.get(name, key)
+        cached = self.cache.get(name, key)
+        if cached is not None and any(f not in cached for f in require):
+            cached = None  # made by an older version of this script: recompute
         if cached is not None:
             cached["from_cache"] = True
             self.rows[name] = cached
@@ -862,7 +892,7 @@ class Runner:
         group = {"lmt": "lmt", "cart": "cart", "lightgbm": "lightgbm"}[method]
         key = {"method": method, "n": n, "leaves": leaves, "msl": self.s.min_samples_leaf,
                "seed": self.s.seed, **key_extra}
-        return self.row(f"fit_{method}_n{n}_L{leaves}", group, key, compute)
+        return self.row(f"fit_{method}_n{n}_L{leaves}", group, key, compute, require=("cpu_s",))
 
     def fit_lmt_row(self, n, leaves):
         return self._fit_row("lmt", n, leaves, fit_lmt, {"params": lmt_params(self.s, leaves)})
@@ -893,7 +923,7 @@ class Runner:
                 return r
             key = {"method": "linear-tree", "n": n, "depth": depth, "msl": s.min_samples_leaf,
                    "max_bins": s.lineartree_max_bins, "y_gain": s.lineartree_y_gain, "sklearn": info}
-            r = self.row(f"fit_lineartree_n{n}_d{depth}", "lineartree", key, compute)
+            r = self.row(f"fit_lineartree_n{n}_d{depth}", "lineartree", key, compute, require=("cpu_s",))
             # our LMT at exactly the leaf count linear-tree grew (equal-leaves MAE goal)
             if r is not None:
                 self.fit_lmt_row(n, int(r["n_leaves"]))
@@ -939,16 +969,16 @@ class Runner:
 
             def naive_compute(L=L, lr=lr):
                 cfg = naive_config(lr)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 res = naive_lmt_fit(X, Y, L, s.min_samples_leaf, cfg["n_thresholds"], cfg["ridge"],
                                     cfg["y_scale"])
-                fit_s = time.perf_counter() - t0
+                fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
                 ours = lr.get("splits") or []
                 same = (len(ours) == len(res["splits"]) and all(
                     a[0] == b[0] and abs(a[1] - b[1]) <= 1e-9 * max(1.0, abs(a[1]))
                     for a, b in zip(ours, res["splits"])))
                 return {"method": "naive-lmt", "n_train": n, "leaves_target": L,
-                        "n_leaves": res["n_leaves"], "fit_s": fit_s, "threads": 1,
+                        "n_leaves": res["n_leaves"], "fit_s": fit_s, "cpu_s": cpu_s, "threads": 1,
                         "train_loss": res["loss"], "same_splits_as_lmt": bool(same),
                         "n_splits_compared": min(len(ours), len(res["splits"])),
                         "splits": [list(x) for x in res["splits"]],
@@ -1016,8 +1046,17 @@ def _find(rows, method, n, leaves=None, depth=None):
     return None
 
 
+def _t(r: dict) -> float:
+    """Fit time used by the goals: process CPU time of the (single-threaded)
+    fit, which time-slicing on a shared machine does not inflate; wall time
+    where CPU time was not recorded."""
+    v = r.get("cpu_s")
+    return float(r["fit_s"] if v is None else v)
+
+
 def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
-    """Issue 3's goals, each from rows of this run (PASS / FAIL / MISSING)."""
+    """Issue 3's goals, each from rows of this run (PASS / FAIL / MISSING).
+    Times are CPU seconds of one-thread fits (wall seconds in the detail)."""
     s, rows = runner.s, runner.rows
     n, L = max(s.samples), s.goal_leaves
     goals = []
@@ -1030,9 +1069,10 @@ def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
     cart = _find(rows, "cart", n, L)
     lgbm = _find(rows, "lightgbm", n, L)
     if lmt and cart:
-        r = lmt["fit_s"] / cart["fit_s"]
+        r = _t(lmt) / _t(cart)
         add(f"fit time LMT ≤ CART ({L} leaves, n={n})", r <= 1.0, r,
-            f"LMT {lmt['fit_s']:.2f} s / CART {cart['fit_s']:.2f} s = {r:.3f}")
+            f"CPU: LMT {_t(lmt):.2f} s / CART {_t(cart):.2f} s = {r:.3f} (wall: {lmt['fit_s']:.2f} s / "
+            f"{cart['fit_s']:.2f} s = {lmt['fit_s'] / cart['fit_s']:.3f})")
     else:
         add(f"fit time LMT ≤ CART ({L} leaves, n={n})", None, None, "row missing")
 
@@ -1043,15 +1083,16 @@ def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
         lt = next((e for e in extrap if e["n_train"] == n and e["depth"] == lo_depth), None)
         lt_is_est = lt is not None
     if lmt and lt:
-        r = lt["fit_s"] / lmt["fit_s"]
+        r = _t(lt) / _t(lmt)
         how = (f"linear-tree depth {lo_depth} ({2 ** lo_depth} leaves, fewer than {L}: in its favour) "
                + ("EXTRAPOLATED to n=%d by %s" % (n, lt["extrap_method"]) if lt_is_est else "measured"))
         add(f"LMT ≥ 100× faster than linear-tree ({L} leaves, n={n})", r >= 100.0, r,
-            f"{how}: {lt['fit_s']:.0f} s / LMT {lmt['fit_s']:.2f} s = {r:.0f}×")
+            f"{how}: CPU {_t(lt):.0f} s / LMT {_t(lmt):.2f} s = {r:.0f}× (wall: {lt['fit_s']:.0f} s / "
+            f"{lmt['fit_s']:.2f} s = {lt['fit_s'] / lmt['fit_s']:.0f}×)")
         if lt_is_est and lt.get("lower_bound_s"):
-            rb = lt["lower_bound_s"] / lmt["fit_s"]
+            rb = lt["lower_bound_s"] / _t(lmt)
             add(f"  (strict) LMT ≥ 100× faster than linear-tree's measured lower bound", rb >= 100.0, rb,
-                f"{lt['lower_bound_from']} ({lt['lower_bound_s']:.0f} s) ≤ its depth-{lo_depth} time: "
+                f"{lt['lower_bound_from']} (CPU {lt['lower_bound_s']:.0f} s) ≤ its depth-{lo_depth} time: "
                 f"{rb:.0f}×")
     else:
         why = runner.skipped.get("linear-tree", "row missing")
@@ -1109,18 +1150,18 @@ def fit_table(runner: Runner, extrap: list[dict]) -> str:
     rows += extrap
     rows.sort(key=lambda r: (r["n_train"], r["leaves_target"], order.get(r["method"], 9),
                              r.get("depth", 0)))
-    head = ("| n train | leaves (target) | method | leaves grown | depth min–max | fit s | threads "
-            "| MAE mean | MAE per output (" + ", ".join(OUTPUT_NAMES) + ") | note |")
-    lines = [head, "|" + "---|" * 10]
+    head = ("| n train | leaves (target) | method | leaves grown | depth min–max | fit s (wall) "
+            "| fit s (CPU) | threads | MAE mean | MAE per output (" + ", ".join(OUTPUT_NAMES) + ") | note |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         label = METHOD_LABEL.get(r["method"], r["method"])
         note = []
         if r["method"] == "linear-tree":
             label += f" depth {r['depth']}"
             if r.get("extrapolated"):
-                note.append(f"EXTRAPOLATED fit time ({r['extrap_method']}; lower bound "
-                            f"{r['lower_bound_s']:.0f} s, ratio method "
-                            f"{_f(r.get('ratio_estimate_s'), '{:.0f}')} s); not fitted")
+                note.append(f"EXTRAPOLATED fit time, not fitted (see 'linear-tree extrapolation'; "
+                            f"CPU lower bound {r['lower_bound_s']:.0f} s, ratio method "
+                            f"{_f(r.get('ratio_estimate_s'), '{:.0f}')} s)")
         if r.get("method") == "lightgbm" and "first_round_tree_constant" in r:
             note.append(f"round-1 tree constant: {r['first_round_tree_constant']}")
         if r.get("method") == "naive-lmt":
@@ -1137,7 +1178,7 @@ def fit_table(runner: Runner, extrap: list[dict]) -> str:
         lines.append("| " + " | ".join([
             str(r["n_train"]), str(r["leaves_target"]), label,
             "—" if r.get("n_leaves") is None else str(r["n_leaves"]),
-            depth, _f(r.get("fit_s"), "{:.3g}"), str(r.get("threads", 1)),
+            depth, _f(r.get("fit_s"), "{:.3g}"), _f(r.get("cpu_s"), "{:.3g}"), str(r.get("threads", 1)),
             _f(r.get("mae_mean"), "{:.5f}"),
             "—" if not per else ", ".join(f"{e:.5f}" for e in per),
             "; ".join(note)]) + " |")
@@ -1187,15 +1228,17 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
           + ", ".join(f"{v:.4f}" for v in runner.data.Y_test.std(axis=0)),
           "", "## Fit time and test MAE", "", fit_table(runner, extrap), "",
           "## Explanation latency per state", "", latency_table(runner), "",
-          "## Goals (ratios from this run)", "", *[f"- {ln}" for ln in goals_lines(goals)], ""]
+          "## Goals (ratios from this run)", "",
+          "Times in the goals are process CPU seconds of one-thread fits (wall seconds in parentheses): "
+          "the machine is shared by other jobs, and time-slicing inflates wall time, not CPU time.", "", *[f"- {ln}" for ln in goals_lines(goals)], ""]
     if naive:
         md += ["## Sufficient statistics vs refit per candidate", ""]
         for r in naive:
             o = nojit.get(r["leaves_target"])
             if o:
                 rel = abs(o["train_loss"] - r["train_loss"]) / max(abs(r["train_loss"]), 1e-300)
-                md.append(f"- {r['leaves_target']} leaves on {r['n_train']} samples, jitter off: naive "
-                          f"{r['fit_s']:.2f} s vs LMT {o['fit_s']:.4f} s = {r['fit_s'] / o['fit_s']:.0f}× "
+                md.append(f"- {r['leaves_target']} leaves on {r['n_train']} samples, jitter off, ridge 0: "
+                          f"naive {_t(r):.2f} s vs LMT {_t(o):.4f} s (CPU) = {_t(r) / _t(o):.0f}× "
                           f"faster; same splits: {r['same_splits_as_lmt']}; train-loss relative "
                           f"difference {rel:.2e}")
         md.append("")
@@ -1206,11 +1249,15 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
                "linear-tree runs at depth 9/10 on the largest size are not fitted (too slow here); "
                "their fit time is estimated as follows and never used silently:", ""]
         for e in extrap:
-            md.append(f"- depth {e['depth']}, n={e['n_train']}: {e['fit_s']:.0f} s by {e['extrap_method']}, "
-                      f"coef {json.dumps({k: float(f'{v:.3g}') for k, v in e['coef'].items()})}, "
-                      f"residuals on measured runs (s) {json.dumps({k: round(v, 1) for k, v in e['residuals_s'].items()})}; "
-                      f"ratio method {_f(e.get('ratio_estimate_s'), '{:.0f}')} s; strict lower bound "
-                      f"{e['lower_bound_s']:.0f} s ({e['lower_bound_from']})")
+            c = e["cpu_detail"]
+            md.append(f"- depth {e['depth']}, n={e['n_train']}: CPU {e['cpu_s']:.0f} s (wall {e['fit_s']:.0f} s) "
+                      f"by {e['extrap_method']}, CPU coef "
+                      f"{json.dumps({k: float(f'{v:.3g}') for k, v in c['coef'].items()})}, residuals on "
+                      f"measured runs (CPU s) {json.dumps({k: round(v, 1) for k, v in c['residuals_s'].items()})}; "
+                      f"ratio method {_f(c.get('ratio_estimate_s'), '{:.0f}')} s; strict lower bound "
+                      f"{c['lower_bound_s']:.0f} s ({e['lower_bound_from']}); tree assumed: "
+                      f"{e['assumed_K']} nodes searched, {e['leaves_assumed']} leaves (as measured on the "
+                      f"smallest size)")
         md.append("")
     md += ["## How each peer is run", "",
            "- LMT: `lmt.LinearModelTree(max_leaves=L, min_samples_leaf=M, random_state=seed)`, other "
@@ -1289,7 +1336,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="report folder (default results/lmt; quick: results/_scratch/lmt_quick)")
     p.add_argument("--cache", type=Path, default=None,
                    help="row cache (default results/_scratch/lmt_cache)")
-    p.add_argument("--fresh", default="", help="recompute cached rows: 'all' or groups, e.g. lmt,naive")
+    p.add_argument("--fresh", default="",
+                   help="drop the cached rows of these groups first ('all' or e.g. lmt,naive); "
+                        "to resume a killed --fresh run, rerun without --fresh")
     p.add_argument("--only", type=lambda t: t.split(","), default=None,
                    help="compute only these groups (cached rows of others are still reported): "
                         + ",".join(GROUPS))
@@ -1301,9 +1350,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = "python -m bench.bench_lmt") -> int:
+    """Entry point; ``prog`` is how the report names the command (bench.cli
+    passes its own, e.g. "dockbench bench-lmt")."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    parser.prog = prog
+    args = parser.parse_args(argv)
     if args.only:
         bad = [g for g in args.only if g not in GROUPS]
         if bad:
@@ -1321,6 +1374,12 @@ def main(argv: list[str] | None = None) -> int:
         s.lineartree_plan = args.lineartree_plan
     out = args.out or (REPO / ("results/_scratch/lmt_quick" if args.quick else "results/lmt"))
     cache = RowCache(args.cache or (REPO / "results/_scratch/lmt_cache"), fresh=False)
+    if args.fresh:
+        groups = set(args.fresh.split(","))
+        bad = groups - set(GROUPS) - {"all"}
+        if bad:
+            raise SystemExit(f"--fresh: unknown group(s) {sorted(bad)}; allowed all or {list(GROUPS)}")
+        print(f"[bench_lmt] --fresh: dropped {cache.drop_groups(groups)} cached rows", file=sys.stderr)
 
     from threadpoolctl import threadpool_limits
     import torch
@@ -1330,7 +1389,7 @@ def main(argv: list[str] | None = None) -> int:
         numba.set_num_threads(1)
     except Exception:
         pass
-    command = "python -m bench.bench_lmt" + (" " + shlex.join(argv) if argv else "")
+    command = prog + (" " + shlex.join(argv) if argv else "")
     with threadpool_limits(limits=1):
         machine = machine_info()
         versions = package_versions()

@@ -73,9 +73,9 @@ def main(argv: list[str]) -> int:
         max_bins=int(cfg.get("max_bins", 25)),
         n_jobs=None,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model.fit(X, Ys)
-    fit_s = time.perf_counter() - t0
+    fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
 
     t0 = time.perf_counter()
     pred = model.predict(X_test)
@@ -89,6 +89,7 @@ def main(argv: list[str]) -> int:
     depths = _leaf_depths(model)
     out = {
         "fit_s": fit_s,
+        "cpu_s": cpu_s,
         "predict_s": predict_s,
         "n_leaves": len(model._leaves),
         "depth_min": int(min(depths)),

@@ -178,20 +178,19 @@ class DockingEpisodes:
         sensed = sim.observe()
         d = sensed["berth_distance"]
         obs = sensed["obs"]
-        outcome = task_lib.classify(task, d, obs[:, 2], sensed["speed"], sim.contact)
         pose = sensed["pose"]
         xmin, ymin, xmax, ymax = self.bounds
         left_area = ((d > task.max_berth_distance) | (pose[:, 0] < xmin) | (pose[:, 0] > xmax)
                      | (pose[:, 1] < ymin) | (pose[:, 1] > ymax))
-        terms = task_lib.reward_terms(task, self.prev_distance, d, obs[:, 2], sensed["speed"],
-                                      obs[:, 7], actions, outcome, left_area)
+        terms, outcome = task_lib.evaluate(task, self.prev_distance, d, obs[:, 2], sensed["speed"],
+                                           obs[:, 7], actions, sim.contact, left_area)
         self.prev_distance = d.copy()
         terminated = (outcome != task_lib.RUNNING) | left_area
         truncated = ~terminated & (self.steps >= self.max_episode_steps)
-        outcome = np.where((outcome == task_lib.RUNNING) & (truncated | left_area), task_lib.TIMEOUT, outcome)
-        reward = task_lib.total_reward(terms)
+        outcome[(outcome == task_lib.RUNNING) & (truncated | left_area)] = task_lib.TIMEOUT
+        reward = terms.sum(axis=1)
         self.done |= terminated | truncated
-        info = {f"reward_{k}": v for k, v in terms.items()}
+        info = {f"reward_{k}": terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}
         info.update(outcome_code=outcome, left_area=left_area, berth_distance=d.copy(), command=commands,
                     thrusters=sim.thruster_state(), pose=sensed["pose"].copy(), steps=self.steps.copy())
         return obs.copy(), reward, terminated, truncated, info

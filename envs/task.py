@@ -39,8 +39,10 @@ bounds), the latter terminating with ``r_left_area``. ``running`` otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import numba
 import numpy as np
 
 RUNNING, DOCKED, CRASHED, TIMEOUT = 0, 1, 2, 3
@@ -86,46 +88,91 @@ class DockingTask:
                 raise ValueError(f"DockingTask.{name} must be >= 0, got {getattr(self, name)!r}")
 
 
+    @functools.cached_property
+    def params(self) -> np.ndarray:
+        """The fields as one float array, in declaration order (what the kernel reads)."""
+        return np.array([getattr(self, f.name) for f in dataclasses.fields(self)], dtype=np.float64)
+
+
+# Indices into DockingTask.params (declaration order).
+_P = {f.name: i for i, f in enumerate(dataclasses.fields(DockingTask))}
+(_POS_TOL, _HEAD_TOL, _SPEED_TOL, _MAX_D, _C_PROG, _C_HEAD, _L_HEAD, _C_SPEED, _U_BERTH, _T_BRAKE,
+ _C_PROX, _L_PROX, _C_EFF, _C_TIME, _R_DOCK, _R_CRASH, _R_LEFT) = (_P[k] for k in (
+    "position_tolerance", "heading_tolerance", "speed_tolerance", "max_berth_distance", "c_progress",
+    "c_heading", "heading_length", "c_speed", "berth_speed", "braking_time", "c_proximity",
+    "proximity_length", "c_effort", "c_time", "r_docked", "r_crashed", "r_left_area"))
+
+
+@numba.njit(cache=True, nogil=True)
+def _evaluate(p, prev_d, d, heading_error, speed, obstacle_distance, action, contact, left_area,
+              terms, outcome):
+    """Outcome code and the 7 reward terms (REWARD_TERMS order) of each hull, in one pass.
+
+    The only implementation of the task's formulas (module docstring); ``classify``
+    and ``reward_terms`` are views of it.
+    """
+    n = d.shape[0]
+    n_act = action.shape[1]
+    for i in range(n):
+        if contact[i]:
+            code = CRASHED
+        elif (d[i] <= p[_POS_TOL] and abs(heading_error[i]) <= p[_HEAD_TOL]
+              and speed[i] <= p[_SPEED_TOL]):
+            code = DOCKED
+        else:
+            code = RUNNING
+        outcome[i] = code
+        terms[i, 0] = p[_C_PROG] * (prev_d[i] - d[i])
+        terms[i, 1] = -p[_C_HEAD] * (abs(heading_error[i]) / math.pi) * math.exp(-d[i] / p[_L_HEAD])
+        allowed = p[_U_BERTH] + d[i] / p[_T_BRAKE]
+        terms[i, 2] = -p[_C_SPEED] * max(0.0, speed[i] - allowed)
+        lo = p[_L_PROX]
+        terms[i, 3] = -p[_C_PROX] * math.exp(-max(obstacle_distance[i], 0.0) / lo) * (1.0 - math.exp(-d[i] / lo))
+        sq = 0.0
+        for j in range(n_act):
+            sq += action[i, j] * action[i, j]
+        terms[i, 4] = -p[_C_EFF] * sq / n_act
+        terms[i, 5] = -p[_C_TIME]
+        if code == DOCKED:
+            terms[i, 6] = p[_R_DOCK]
+        elif code == CRASHED:
+            terms[i, 6] = p[_R_CRASH]
+        elif left_area[i]:
+            terms[i, 6] = p[_R_LEFT]
+        else:
+            terms[i, 6] = 0.0
+
+
+def evaluate(task: DockingTask, prev_berth_distance, berth_distance, heading_error, speed,
+             obstacle_distance, action, contact, left_area) -> tuple[np.ndarray, np.ndarray]:
+    """(terms (n, 7) in REWARD_TERMS order, outcome codes (n,)) for n hulls."""
+    d = np.ascontiguousarray(berth_distance, dtype=np.float64)
+    n = d.shape[0]
+    terms = np.empty((n, len(REWARD_TERMS)))
+    outcome = np.empty(n, dtype=np.int8)
+    _evaluate(task.params, np.ascontiguousarray(prev_berth_distance, dtype=np.float64), d,
+              np.ascontiguousarray(heading_error, dtype=np.float64), np.ascontiguousarray(speed, dtype=np.float64),
+              np.ascontiguousarray(obstacle_distance, dtype=np.float64),
+              np.ascontiguousarray(np.reshape(action, (n, -1)), dtype=np.float64),
+              np.ascontiguousarray(contact, dtype=np.bool_), np.ascontiguousarray(left_area, dtype=np.bool_),
+              terms, outcome)
+    return terms, outcome
+
+
 def classify(task: DockingTask, berth_distance, heading_error, speed, contact) -> np.ndarray:
     """Outcome code per hull (RUNNING/DOCKED/CRASHED); timeouts are decided by the caller."""
-    crashed = np.asarray(contact, dtype=bool)
-    docked = (
-        (np.asarray(berth_distance) <= task.position_tolerance)
-        & (np.abs(heading_error) <= task.heading_tolerance)
-        & (np.asarray(speed) <= task.speed_tolerance)
-        & ~crashed
-    )
-    out = np.full(crashed.shape, RUNNING, dtype=np.int8)
-    out[docked] = DOCKED
-    out[crashed] = CRASHED
-    return out
+    d = np.atleast_1d(np.asarray(berth_distance, dtype=np.float64))
+    zeros = np.zeros_like(d)
+    return evaluate(task, d, d, heading_error, speed, zeros, np.zeros((d.size, 1)), contact,
+                    np.zeros(d.size, dtype=bool))[1]
 
 
 def reward_terms(task: DockingTask, prev_berth_distance, berth_distance, heading_error, speed,
-                 obstacle_distance, action, outcome, left_area) -> dict[str, np.ndarray]:
-    """Each reward term per hull, shape (n,). Their sum is the reward."""
-    d = np.asarray(berth_distance, dtype=np.float64)
-    progress = task.c_progress * (np.asarray(prev_berth_distance) - d)
-    heading = -task.c_heading * (np.abs(heading_error) / math.pi) * np.exp(-d / task.heading_length)
-    allowed = task.berth_speed + d / task.braking_time
-    speed_term = -task.c_speed * np.maximum(0.0, np.asarray(speed) - allowed)
-    lo = task.proximity_length
-    proximity = -task.c_proximity * np.exp(-np.maximum(obstacle_distance, 0.0) / lo) * (1.0 - np.exp(-d / lo))
-    effort = -task.c_effort * np.mean(np.square(action), axis=-1)
-    time = np.full(d.shape, -task.c_time)
-    terminal = np.zeros(d.shape)
-    terminal[outcome == DOCKED] = task.r_docked
-    terminal[outcome == CRASHED] = task.r_crashed
-    terminal[np.asarray(left_area, dtype=bool) & (outcome == RUNNING)] = task.r_left_area
-    return {
-        "progress": progress,
-        "heading": heading,
-        "speed": speed_term,
-        "proximity": proximity,
-        "effort": effort,
-        "time": time,
-        "terminal": terminal,
-    }
+                 obstacle_distance, action, contact, left_area) -> dict[str, np.ndarray]:
+    """Each reward term per hull, shape (n,), by name. Their sum is the reward."""
+    terms, _ = evaluate(task, prev_berth_distance, berth_distance, heading_error, speed,
+                        obstacle_distance, action, contact, left_area)
+    return {k: terms[:, j] for j, k in enumerate(REWARD_TERMS)}
 
 
 def total_reward(terms: dict[str, np.ndarray]) -> np.ndarray:

@@ -471,7 +471,7 @@ class Grower:
     """
 
     def __init__(self, D, d, k, *, max_leaves, min_weight, max_depth, n_thresholds,
-                 threshold_jitter, node_jitter, ridge, x_scale, allowed_by_group,
+                 threshold_jitter, node_jitter, ridge, x_scale, group_feats, group_ends,
                  group_of, rng):
         self.D = D
         self.d = d
@@ -484,7 +484,8 @@ class Grower:
         self.nj = node_jitter
         self.ridge = float(ridge)
         self.x_scale = x_scale
-        self.allowed_by_group = allowed_by_group  # list of int arrays
+        self.group_feats = group_feats  # features of each group (int arrays)
+        self.group_ends = group_ends  # group g covers depths [ends[g-1], ends[g])
         self.group_of = group_of  # (d,) int, -1 = never split on
         self.rng = rng
         self.off, self.pl, self.P = stats_layout(d, k)
@@ -572,7 +573,10 @@ class Grower:
 
         def add_node(start, stop, depth, group, lo_, hi_, yc_, wsum, search_it, loss, stats,
                      frame):
-            """Append a node; search its best split now (Algorithm 1) if it may split."""
+            """Append a node; search its best split now (Algorithm 1) if it may split.
+
+            group: the earliest feature group the node may use (its parent's).
+            """
             nid = len(t.left)
             t.left.append(-1)
             t.right.append(-1)
@@ -582,42 +586,53 @@ class Grower:
             t.n_rows.append(stop - start)
             t.weight.append(wsum)
             t.gain.append(0.0)
+            t.loss.append(loss)
+            t.stats.append(stats)
+            t.frames.append(frame)
             rows.append((start, stop))
-            group_of_node.append(group)
-            bounds.append((lo_, hi_))
-            feats = np.zeros(0, dtype=np.int64)
-            if (search_it and group >= 0 and wsum >= 2.0 * self.min_weight
-                    and (self.max_depth is None or depth < self.max_depth)):
-                allowed = self.allowed_by_group[group]
+            split.append(None)
+            may_split = (search_it and wsum >= 2.0 * self.min_weight
+                         and (self.max_depth is None or depth < self.max_depth))
+            g = group
+            while g < len(self.group_ends) and depth >= self.group_ends[g]:
+                g += 1
+            searched = False
+            while may_split and g < len(self.group_feats):
+                allowed = self.group_feats[g]
                 feats = allowed[hi_[allowed] > lo_[allowed]]
-            if feats.shape[0] == 0 and stats is not None:
-                # cannot split: the parent's prefix/suffix sums already hold
-                # this node's moments and loss
-                t.loss.append(loss)
-                t.stats.append(stats)
-                t.frames.append(frame)
-                split.append(None)
-                return nid
-            thr = self.thresholds(lo_, hi_, feats)
-            sse, sst, j, tn, child, sl, sr, fr = self.evaluate(start, stop, lo_, hi_, yc_,
-                                                               feats, thr)
-            t.n_searched += feats.shape[0] > 0
-            t.loss.append(sse)
-            t.stats.append(self.total.copy())
-            t.frames.append(fr)
-            if j >= 0 and sse - child > GAIN_RTOL * sst:
-                f = int(feats[j])
-                left = self.hist[j, :tn + 1].sum(axis=0)
-                right = self.hist[j, tn + 1:].sum(axis=0)
-                split.append((f, float(thr[f, tn]), float(sse - child), sl, sr, left, right, fr))
-            else:
-                split.append(None)
+                g += 1
+                if feats.shape[0] == 0:
+                    continue
+                thr = self.thresholds(lo_, hi_, feats)
+                sse, sst, j, tn, child, sl, sr, fr = self.evaluate(start, stop, lo_, hi_, yc_,
+                                                                   feats, thr)
+                if not searched:
+                    t.loss[nid] = sse
+                    t.stats[nid] = self.total.copy()
+                    t.frames[nid] = fr
+                    t.n_searched += 1
+                    searched = True
+                if j >= 0 and sse - child > GAIN_RTOL * sst:
+                    f = int(feats[j])
+                    left = self.hist[j, :tn + 1].sum(axis=0)
+                    right = self.hist[j, tn + 1:].sum(axis=0)
+                    split[nid] = (f, float(thr[f, tn]), float(sse - child), sl, sr, left,
+                                  right, fr)
+                    break
+            if stats is None and not searched:
+                # the root when it cannot split: one pass for its moments; other
+                # nodes got theirs from the parent's prefix/suffix sums
+                sse, _, _, _, _, _, _, fr = self.evaluate(start, stop, lo_, hi_, yc_,
+                                                          np.zeros(0, dtype=np.int64), self.thr)
+                t.loss[nid] = sse
+                t.stats[nid] = self.total.copy()
+                t.frames[nid] = fr
             return nid
 
         lo = D[:, :d].min(axis=0)
         hi = D[:, :d].max(axis=0)
         yc = (w @ D[:, d:d + k]) / W
-        add_node(0, n, 0, 0, lo, hi, yc, W, self.max_leaves > 1, None, None, None)
+        add_node(0, n, 0, 0, lo, hi, yc, W, self.max_leaves > 1, np.inf, None, None)
         candidates = [0] if split[0] is not None else []
         n_leaves = 1
         while n_leaves < self.max_leaves and candidates:
@@ -662,7 +677,7 @@ def split_table(D, d, k, lo, hi, thr, ridge, x_scale, min_weight):
     N = thr.shape[1] - 1
     g = Grower(D, d, k, max_leaves=2, min_weight=min_weight, max_depth=None,
                n_thresholds=N, threshold_jitter=0.0, node_jitter=0.0, ridge=ridge,
-               x_scale=x_scale, allowed_by_group=[np.arange(d)],
+               x_scale=x_scale, group_feats=[np.arange(d)], group_ends=[np.inf],
                group_of=np.zeros(d, dtype=np.int64), rng=None)
     w = D[:, d + k]
     yc = (w @ D[:, d:d + k]) / w.sum()

@@ -102,17 +102,24 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         s_c of the loss: weighted standard deviation, max - min, 1, or given
         (e.g. the physical range of each actuator).  A zero spread counts as
         1.  Predictions are always in the original units.
-    feature_groups : None or sequence of sequences of feature indices/names
-        Ordered feature splitting (Gjærum et al., JMSE 2021: position first,
-        then obstacle, then velocity).  Semantics: along every root-to-leaf
-        path, split features come from the groups in non-decreasing order.
-        The root may split on any grouped feature; once a node splits on a
-        feature of group g, its descendants may split only on groups g, g+1,
-        ... .  Features in no group are never split on (they still enter
-        every leaf's linear model).  None: every feature, no order.
-        (Chosen over "use group 1 until it stops improving": with noisy data
-        group 1 always improves a little, so later groups would never be
-        reached.)
+    feature_groups : None or sequence of (features, until_depth) pairs
+        Ordered feature splitting by depth (Gjærum et al., JMSE 2021: position
+        first, then obstacle, then velocity), e.g.
+        ``[(["x", "y", "psi"], 4), (["d_o", "psi_o"], 8), (["u", "v", "r"], None)]``.
+        features: indices or names; until_depth: strictly increasing ints,
+        None (no limit) allowed for the last group only.  Group g covers node
+        depths [until_{g-1}, until_g) (the first from 0).  A node splits on
+        features of the group covering its depth; if that group has no
+        qualifying split there, the node tries the next groups in order, so
+        it is not stuck.  A node never uses an earlier group than the one its
+        parent split on, so along every root-to-leaf path the groups appear in
+        order.  Features in no group are never split on (they still enter
+        every leaf's linear model); a node deeper than the last finite limit
+        is not split.  None: one group of all features, no depth limit.
+        (Depth ranges rather than "group 1 until it stops improving": with
+        noise-free targets group 1 always improves a little, so later groups
+        would never be reached; nor a free choice of any later group, which
+        lets one early split on a velocity lock positions out of a subtree.)
     output_names : None or sequence of n_outputs str
         Names for text output; default: the columns of a DataFrame Y, else
         y0, y1, ...
@@ -197,31 +204,46 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
                 fail("output_scale", '"std", "range", None or a 1-D array of positive finite floats')
 
     def _resolve_groups(self, d, names):
-        """(allowed features per group index, group of each feature)."""
+        """(features of each group, depth end of each group, group of each feature)."""
         if self.feature_groups is None:
-            return [np.arange(d, dtype=np.int64)], np.zeros(d, dtype=np.int64)
-        allowed = '"feature_groups" must be None or a non-empty sequence of non-empty sequences of '
-        allowed += f"feature indices in [0, {d}) or feature names"
+            return [np.arange(d, dtype=np.int64)], [np.inf], np.zeros(d, dtype=np.int64)
+        allowed = ("feature_groups must be None or a non-empty sequence of (features, "
+                   "until_depth) pairs: features a non-empty sequence of feature indices in "
+                   f"[0, {d}) or names, until_depth strictly increasing integers >= 1, None "
+                   "only for the last group")
         groups = self.feature_groups
-        if isinstance(groups, (str, bytes)) or not hasattr(groups, "__iter__"):
-            raise ValueError(f"{allowed}, got {groups!r}")
+        if isinstance(groups, (str, bytes, dict)) or not hasattr(groups, "__iter__"):
+            raise ValueError(f"{allowed}; got {groups!r}")
         groups = list(groups)
         if not groups:
-            raise ValueError(f"{allowed}, got an empty sequence")
+            raise ValueError(f"{allowed}; got an empty sequence")
         lookup = {str(n): i for i, n in enumerate(names)} if names is not None else {}
         group_of = np.full(d, -1, dtype=np.int64)
-        for g, grp in enumerate(groups):
+        feats, ends = [], []
+        for g, pair in enumerate(groups):
+            if (isinstance(pair, (str, bytes, dict)) or not hasattr(pair, "__len__")
+                    or len(pair) != 2):
+                raise ValueError(f"{allowed}; group {g} is {pair!r}, not a pair")
+            grp, end = pair
             if isinstance(grp, (str, bytes)) or not hasattr(grp, "__iter__"):
-                raise ValueError(f"{allowed}; group {g} is {grp!r}")
+                raise ValueError(f"{allowed}; features of group {g} are {grp!r}")
             grp = list(grp)
             if not grp:
                 raise ValueError(f"{allowed}; group {g} is empty")
+            if end is None:
+                if g != len(groups) - 1:
+                    raise ValueError(f"{allowed}; group {g} has until_depth None but is not last")
+                end = np.inf
+            elif not (_is_int(end) or isinstance(end, np.integer)) or end < 1 or (
+                    ends and end <= ends[-1]):
+                raise ValueError(f"{allowed}; group {g} has until_depth {end!r}")
+            idx = []
             for item in grp:
                 if isinstance(item, str):
                     if item not in lookup:
                         raise ValueError(f"{allowed}; unknown feature name {item!r} in group {g}")
                     f = lookup[item]
-                elif _is_int(item) or (isinstance(item, np.integer)):
+                elif _is_int(item) or isinstance(item, np.integer):
                     f = int(item)
                     if not 0 <= f < d:
                         raise ValueError(f"{allowed}; index {f} in group {g} is out of range")
@@ -230,10 +252,10 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
                 if group_of[f] >= 0:
                     raise ValueError(f"{allowed}; feature {f} is in groups {group_of[f]} and {g}")
                 group_of[f] = g
-        allowed_by = []
-        for g in range(len(groups)):
-            allowed_by.append(np.flatnonzero(group_of >= g).astype(np.int64))
-        return allowed_by, group_of
+                idx.append(f)
+            feats.append(np.array(sorted(idx), dtype=np.int64))
+            ends.append(float(end) if np.isfinite(end) else np.inf)
+        return feats, ends, group_of
 
     # ------------------------------------------------------------------- fit
     def fit(self, X, y, sample_weight=None):
@@ -258,7 +280,7 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
             raise ValueError("Y must have at least one output column, got shape %r" % (Y.shape,))
         w = self._check_weight(sample_weight, n)
         names = getattr(self, "feature_names_in_", None)
-        allowed_by, group_of = self._resolve_groups(d, names)
+        group_feats, group_ends, group_of = self._resolve_groups(d, names)
         self.n_outputs_ = k
         self.output_names_ = self._resolve_output_names(k, y_cols)
 
@@ -282,8 +304,8 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
             D, d, k, max_leaves=self.max_leaves, min_weight=self.min_samples_leaf,
             max_depth=self.max_depth, n_thresholds=self.n_thresholds,
             threshold_jitter=float(self.threshold_jitter), node_jitter=float(self.node_jitter),
-            ridge=float(self.ridge), x_scale=x_scale, allowed_by_group=allowed_by,
-            group_of=group_of, rng=check_random_state(self.random_state))
+            ridge=float(self.ridge), x_scale=x_scale, group_feats=group_feats,
+            group_ends=group_ends, group_of=group_of, rng=check_random_state(self.random_state))
         self._store(grower.grow(), grower, y_scale, y_off)
         return self
 

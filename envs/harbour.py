@@ -587,11 +587,12 @@ class Harbour:
             raise ValueError(f"berth index must be an int in [0, {len(self.berths) - 1}], got {index!r}")
         return dataclasses.replace(self, berth_index=int(index))
 
-    @property
+    @functools.cached_property
     def obstacle_polygons(self) -> list[Polygon]:
+        """Validated once (``as_polygon`` checks simplicity in O(n²)): start sampling asks often."""
         return [as_polygon(o.outline) for o in self.obstacles]
 
-    @property
+    @functools.cached_property
     def water_polygon(self) -> Polygon:
         return as_polygon(self.water)
 

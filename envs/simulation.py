@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from . import _kernels, compose, hydrodynamics, vessel
+from . import harbour as harbour_lib
 
 # Order of the hull's actuators, matching the action A = [f1, f2, f3, α1, α2] (paper eq. 1).
 THRUST_ACTUATORS = ("port_thrust", "starboard_thrust", "bow_thrust")
@@ -104,6 +105,7 @@ class HarbourSimulation:
         self.hydro = hydrodynamics.install(
             m, self.prefixes, data=d, current_speed=current_speed, current_direction=current_direction,
             wind_speed=wind_speed, wind_direction=wind_direction)
+        self._water = self.harbour.water_polygon
         self._fromto = np.zeros(6)
         self.contact = np.zeros(n, dtype=bool)
         # Views and constants resolved once: MjData attribute access costs 0.2-2 µs each.
@@ -289,7 +291,8 @@ class HarbourSimulation:
             r = rng.uniform(-max_yaw_rate, max_yaw_rate)
             x = self.berth_xy[0] + radius * math.cos(angle)
             y = self.berth_xy[1] + radius * math.sin(angle)
-            if not self.harbour.is_navigable(np.array([x, y]), clearance=0.0):
+            # Inside the water's outline; obstacles are MuJoCo's to judge (below).
+            if not harbour_lib.point_in_polygon(np.array([[x, y]]), self._water)[0]:
                 continue
             start = np.array([x, y, psi, u, v, r])
             if self.start_clearance(hull, start) >= clearance:

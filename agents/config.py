@@ -26,6 +26,7 @@ class EnvConfig:
     num_envs: int = 32  # vessels in one MuJoCo model (AsvDockingVectorEnv)
     kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
     task: dict = field(default_factory=dict)  # DockingTask overrides (reward weights), passed as task=DockingTask(**task)
+    shaping: dict = field(default_factory=dict)  # agents.shaping.ShapingParams fields; {} = no shaping
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)

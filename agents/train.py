@@ -88,6 +88,7 @@ class Trainer:
         from torchrl.objectives.value import GAE
 
         from .evaluate import Evaluator, draw_starts
+        from .shaping import DockingShaping, ShapingParams
         from .models import make_actor, make_critic
         from .torchrl_env import AsvDockingTorchEnv
 
@@ -100,7 +101,13 @@ class Trainer:
         self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs, task=cfg.env.task)
         self.base_env.set_seed(cfg.seed)
         self.obs_norm = ObservationNorm(in_keys=["observation"], standard_normal=True)
-        transforms = [self.obs_norm, StepCounter(), RewardSum()]  # RewardSum before scaling: raw returns logged
+        # RewardSum first: logged returns are the env's raw reward (before shaping/scaling);
+        # DockingShaping before ObservationNorm: it reads raw observations.
+        transforms = [RewardSum()]
+        shaping = ShapingParams(**cfg.env.shaping)
+        if shaping.active:
+            transforms.append(DockingShaping(shaping))
+        transforms += [self.obs_norm, StepCounter()]
         if cfg.env.reward_scale != 1.0:
             transforms.append(RewardScaling(loc=0.0, scale=cfg.env.reward_scale))
         self.env = TransformedEnv(self.base_env, Compose(*transforms))

@@ -155,3 +155,27 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys):
         ckpt_lib.load_checkpoint(p)
     assert main(["--resume", str(tmp_path)]) == 2
     assert "corrupt" in capsys.readouterr().err
+
+
+def test_shaping_is_potential_based_and_keeps_raw_returns(env):
+    """Shaped rewards telescope to Φ(s_T) - Φ(s_0) per episode; RewardSum logs the raw return."""
+    from agents.shaping import DockingShaping, ShapingParams, potential
+
+    p = ShapingParams(offset=1.5, k_dist=0.1, k_heading=2.0, k_speed=1.0, length=20.0)
+    raw_t = TransformedEnv(env, RewardSum())
+    shaped_t = TransformedEnv(env, Compose(RewardSum(), DockingShaping(p)))
+    check_env_specs(shaped_t)
+    zero = lambda td: td.set("action", torch.full((3, 5), 0.3))  # noqa: E731
+    env.set_seed(5)
+    raw = raw_t.rollout(4, policy=zero, break_when_any_done=False)
+    env.set_seed(5)
+    shaped = shaped_t.rollout(4, policy=zero, break_when_any_done=False)
+    obs0 = shaped["observation"][:, 0]
+    obs_t = shaped["next", "observation"][:, -1]
+    extra = (shaped["next", "reward"] - raw["next", "reward"]).sum(1)
+    torch.testing.assert_close(extra, potential(obs_t, p) - potential(obs0, p), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(shaped["next", "episode_reward"], raw["next", "episode_reward"])
+    # Φ is 0 at the target pose (offset metres towards open water, aligned, at rest) and < 0 elsewhere.
+    at_target = torch.tensor([[0.0, -1.5, 0, 0, 0, 0, 0, 0, 0]])
+    assert potential(at_target, p).item() == 0.0
+    assert potential(torch.tensor([[0.0, -1.5, 0.5, 1.0, 0, 0, 0, 0, 0]]), p).item() < 0

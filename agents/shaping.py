@@ -1,0 +1,85 @@
+"""Optional potential-based reward shaping for docking (a TorchRL transform; off by default).
+
+Why: in AsvDocking-v0 the berth point lies 5.5 m from the quay face, so with the
+10 m beam the hull clears the quay by only ~0.7 m at the exact berth pose, and
+already touches it (a crash, -50) at a 5° heading error there. The env's own
+progress potential pulls straight at that point. Docking needs an aligned, slow,
+parallel approach; these terms reward exactly that, without changing which
+outcome counts as docked:
+
+    Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
+    r'   = r + scale · (Φ(s') - Φ(s))        (Ng et al. 1999 with γ = 1)
+
+with ``d_t`` the distance from the CG to a target ``offset`` metres from the
+berth point towards open water (the berth frame's +y, away from the quay), ψ̃ the
+heading error and U = |(u, v)| the speed, all read from the observation
+(paper eq. 2: the berth in the body frame is (x̃, ỹ), the berth frame's +y axis in
+the body frame is (-sin ψ̃, cos ψ̃)). Over an episode the terms sum to
+Φ(s_T) - Φ(s_0), so they cannot be farmed by circling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Unbounded
+from torchrl.envs.transforms import Transform
+
+
+@dataclasses.dataclass(frozen=True)
+class ShapingParams:
+    offset: float = 0.0  # m, target point from the berth towards open water (+y of the berth frame)
+    k_dist: float = 0.0  # 1/m
+    k_heading: float = 0.0
+    k_speed: float = 0.0  # 1/(m/s)
+    length: float = 20.0  # m
+    scale: float = 1.0
+
+    @property
+    def active(self) -> bool:
+        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed))
+
+
+def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
+    """Φ(s) for raw observations (…, 9) → (…, 1)."""
+    x, y, psi, u, v = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3], obs[..., 4]
+    tx = x - p.offset * torch.sin(psi)
+    ty = y + p.offset * torch.cos(psi)
+    d = torch.hypot(tx, ty)
+    near = torch.exp(-d / p.length)
+    phi = -p.k_dist * d - (p.k_heading * psi.abs() / torch.pi + p.k_speed * torch.hypot(u, v)) * near
+    return phi.unsqueeze(-1)
+
+
+class DockingShaping(Transform):
+    """Adds ``scale · (Φ(s') - Φ(s))`` to ``reward``; carries Φ(s) as ``shaping_potential``.
+
+    Must come before ``ObservationNorm`` in the transform stack (it reads raw observations).
+    """
+
+    def __init__(self, params: ShapingParams):
+        super().__init__(in_keys=["observation"], out_keys=["shaping_potential"])
+        self.params = params
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        tensordict_reset.set("shaping_potential", potential(tensordict_reset.get("observation"), self.params))
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        phi_next = potential(next_tensordict.get("observation"), self.params)
+        phi = tensordict.get("shaping_potential")
+        reward = next_tensordict.get("reward")
+        next_tensordict.set("reward", reward + self.params.scale * (phi_next - phi).to(reward.dtype))
+        next_tensordict.set("shaping_potential", phi_next)
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec):
+        shape = (*self.parent.batch_size, 1)
+        observation_spec["shaping_potential"] = Unbounded(shape=shape, dtype=torch.float32,
+                                                         device=observation_spec.device)
+        return observation_spec
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:  # not used (no in_keys mapping)
+        return obs

@@ -415,7 +415,20 @@ def _multi_hull_model(model_path, n, spacing=0.0):
     return parent.compile()
 
 
-def test_two_models_alternating_equal_each_alone(model_path):
+@pytest.fixture
+def isolated_registry():
+    """These tests check the process-global callback itself: set aside appliers that other
+    tests' live envs left installed, and put them back afterwards."""
+    others = list(hy._REGISTRY._by_model.values())
+    for h in others:
+        h.uninstall()
+    assert mujoco.get_mjcb_passive() is None
+    yield
+    for h in others:
+        h.install()
+
+
+def test_two_models_alternating_equal_each_alone(model_path, isolated_registry):
     """Two models with different disturbances, installed together in the global mjcb_passive registry
     and stepped alternately with plain mj_step, follow exactly the trajectories each gives alone."""
     def control(d, k):
@@ -466,7 +479,7 @@ def test_two_models_alternating_equal_each_alone(model_path):
     np.testing.assert_array_equal(np.array(explicit), alone_a)
 
 
-def test_registry_unbound_data_warns_and_foreign_callback_refused(model_path):
+def test_registry_unbound_data_warns_and_foreign_callback_refused(model_path, isolated_registry):
     ma, da = load(model_path)
     with hy.install(ma, data=da) as h:
         with pytest.raises(ValueError, match="already"):

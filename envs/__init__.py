@@ -5,7 +5,7 @@ id                         what differs
 =========================  ==========================================================
 ``AsvDocking-v0``          calm water, Trondheim inner harbour (the paper's setting)
 ``AsvDockingCurrent-v0``   0.5 m/s tidal current setting towards the north-east
-``AsvDockingWind-v0``      10 m/s wind from the north-west
+``AsvDockingWind-v0``      10 m/s wind blowing towards the south-east
 =========================  ==========================================================
 
 Use ``gymnasium.make("envs:AsvDocking-v0")`` or, after ``import envs``,

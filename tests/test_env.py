@@ -283,3 +283,23 @@ def test_leaving_the_water_bounds_ends_the_episode():
     assert term and info["left_area"] and info["outcome"] == "timeout"
     assert info["reward_terminal"] == e.task.r_left_area
     e.close()
+
+
+@pytest.mark.parametrize("env_id, direction", [("AsvDockingCurrent-v0", math.radians(45.0)),
+                                                ("AsvDockingWind-v0", math.radians(-45.0))])
+def test_disturbance_variants_drift_the_vessel_downstream(env_id, direction):
+    """With no thrust from rest, the current and wind variants move the hull along their direction."""
+    calm = AsvDockingEnv()
+    start = [calm.sim.berth_xy[0], calm.sim.berth_xy[1] + 250.0, 0.0, 0.0, 0.0, 0.0]
+    e = gym.make(env_id).unwrapped
+    for env in (calm, e):
+        env.reset(options={"start": start})
+        for _ in range(120):  # 30 s
+            env.step(np.zeros(5))
+    calm_xy, drift_xy = calm.sim.pose()[0, :2], e.sim.pose()[0, :2]
+    assert np.allclose(calm_xy, start[:2], atol=1e-6)
+    moved = drift_xy - np.array(start[:2])
+    assert np.linalg.norm(moved) > 1.0
+    assert np.dot(moved / np.linalg.norm(moved), [math.cos(direction), math.sin(direction)]) > 0.7
+    calm.close()
+    e.close()

@@ -589,8 +589,10 @@ class _Registry:
                 raise ValueError("this MjModel already has a hydrodynamics applier installed; "
                                  "uninstall it first (one applier per model, covering all its hulls)")
             current = mujoco.get_mjcb_passive()
-            if not self._by_model:
-                if current is not None and not self._is_ours(current):
+            if not self._is_ours(current):
+                # Also when appliers are registered: someone may have cleared the global
+                # callback behind the registry's back; re-arm it rather than run silently dry.
+                if current is not None:
                     raise ValueError(f"another mjcb_passive is set ({current!r}); clear it with "
                                      "mujoco.set_mjcb_passive(None) or use applier.step(data) instead")
                 mujoco.set_mjcb_passive(self._trampoline)

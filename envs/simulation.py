@@ -192,6 +192,10 @@ class HarbourSimulation:
         ``self.contact[i]`` is True if hull i touched an obstacle at any substep.
         """
         m, d = self.model, self.data
+        if mujoco.get_mjcb_passive() is None:
+            raise RuntimeError("MuJoCo's global mjcb_passive was cleared while this simulation is live: "
+                               "its hydrodynamics would be missing (do not call mujoco.set_mjcb_passive(None) "
+                               "while envs exist; envs.hydrodynamics re-arms it on the next install)")
         self.contact[:] = False
         for _ in range(self.frame_skip):
             mujoco.mj_step(m, d)

@@ -250,6 +250,7 @@ def test_build_works_while_a_python_callback_is_installed():
     def cb(m, d):
         calls.append(1)
 
+    previous = mujoco.get_mjcb_passive()  # e.g. the hydrodynamics registry of live envs
     mujoco.set_mjcb_passive(cb)
     try:
         m = compose.build_scene(n_hulls=2)
@@ -258,4 +259,4 @@ def test_build_works_while_a_python_callback_is_installed():
         mujoco.mj_step(m, d)
         assert calls  # and still active for stepping
     finally:
-        mujoco.set_mjcb_passive(None)
+        mujoco.set_mjcb_passive(previous)

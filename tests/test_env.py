@@ -303,3 +303,20 @@ def test_disturbance_variants_drift_the_vessel_downstream(env_id, direction):
     assert np.dot(moved / np.linalg.norm(moved), [math.cos(direction), math.sin(direction)]) > 0.7
     calm.close()
     e.close()
+
+
+def test_cleared_global_callback_is_detected_not_run_dry():
+    e = AsvDockingEnv()
+    e.reset(seed=0)
+    mujoco.set_mjcb_passive(None)
+    try:
+        with pytest.raises(RuntimeError, match="mjcb_passive"):
+            e.step(np.zeros(5))
+    finally:
+        e.close()
+        AsvDockingEnv().close()  # a new install re-arms the registry's callback
+    e2 = AsvDockingEnv()
+    e2.reset(seed=0)
+    e2.step(np.zeros(5))
+    assert mujoco.get_mjcb_passive() is not None
+    e2.close()

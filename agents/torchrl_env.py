@@ -116,9 +116,7 @@ class AsvDockingTorchEnv(EnvBase):
 
     def set_max_start_distance(self, metres: float) -> None:
         """Curriculum hook: later random starts lie at most ``metres`` from the berth."""
-        start_kwargs = self.vec.episodes.start_kwargs
-        lo = start_kwargs["min_distance"]
-        start_kwargs["max_distance"] = float(max(metres, lo + 1.0))
+        self.vec.set_max_start_distance(metres)
 
     def close(self, *, raise_if_closed: bool = True):
         vec = self.__dict__.get("vec")

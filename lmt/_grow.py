@@ -37,7 +37,7 @@ the weight W, entries 1..d are Σ w z, entries q..q+k-1 are Σ w y.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 #: A split "improves the loss" (Algorithm 1) only if its gain exceeds this
 #: fraction of the node's total sum of squares about its mean: a floor for
@@ -68,8 +68,85 @@ def stats_layout(d: int, k: int):
 
 
 @njit(**_JIT)
+def _rows_to_vectors(D, s, e, t0, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats, V,
+                     bins, ay):
+    """Stats vectors of rows s..e-1 into V[t0..] and their bins into bins[:, t0..].
+
+    A zero-weight row gives a zero vector (every entry carries the factor w).
+    """
+    q = d + 1
+    nfeat = feats.shape[0]
+    top = thr.shape[1] - 1  # index N of the last threshold
+    for i in range(s, e):
+        t = t0 + i - s
+        w = D[i, d + k]
+        ay[0] = 1.0
+        for f in range(d):
+            ay[f + 1] = (D[i, f] - cx[f]) * gx[f]
+        ss = 0.0
+        for c in range(k):
+            y = D[i, d + c] - yc[c]
+            ay[q + c] = y
+            ss += y * y
+        for r in range(q):
+            war = w * ay[r]
+            o = off[r] - r
+            for c in range(r, q + k):
+                V[t, o + c] = war * ay[c]
+        V[t, pl - 1] = w * ss
+        for j in range(nfeat):
+            f = feats[j]
+            x = D[i, f]
+            u = (x - lo[f]) * inv_step[f] + 0.5
+            if u < 0.0:
+                u = 0.0
+            if u > top:
+                u = top
+            b = int(u)
+            # |jitter| < 0.5 keeps t_b in its own half-cell, so at most one step
+            # is needed; the loops also make rounding at cell edges harmless.
+            while b > 0 and x <= thr[f, b - 1]:
+                b -= 1
+            while b <= top and x > thr[f, b]:
+                b += 1
+            bins[j, t] = b
+
+
+@njit(**_JIT)
+def _scatter(hist, j, V, bins, m):
+    """Add the first m stats vectors of V to feature j's bins, in row order."""
+    P = V.shape[1]
+    for t in range(m):
+        b = bins[j, t]
+        for p in range(P):
+            hist[j, b, p] += V[t, p]
+
+
+@njit(**_JIT)
+def _prepare(hist, total, nfeat):
+    for j in range(nfeat):
+        for b in range(hist.shape[1]):
+            for p in range(hist.shape[2]):
+                hist[j, b, p] = 0.0
+    for p in range(total.shape[0]):
+        total[p] = 0.0
+
+
+@njit(**_JIT)
+def _finish(hist, total, nfeat):
+    if nfeat > 0:
+        for b in range(hist.shape[1]):
+            for p in range(total.shape[0]):
+                total[p] += hist[0, b, p]
+
+
+_BLOCK = 1024  # rows per block: a block's stats vectors (~0.9 MB) stay in L2
+_NCHUNK = 8  # row chunks per block for the threads of accumulate_parallel
+
+
+@njit(**_JIT)
 def accumulate(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats, hist,
-               total):
+               total, V, bins, ay):
     """Moments of rows [start, stop) of D, per (feature, bin) into hist and in total.
 
     D      (n, d + k + 1) rows [x | scaled y | w], float64.
@@ -78,77 +155,59 @@ def accumulate(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, fea
            puts bins 0..n on the left (eq. 4: x_f <= t_n).
     feats  features to histogram (hist row j is feature feats[j]); may be empty.
     hist   (>= len(feats), N + 2, P) and total (P,) are overwritten.
+    V (_BLOCK, P), bins (d, _BLOCK), ay (_NCHUNK, d + 1 + k): work arrays.
 
     Rows go in blocks: a block's stats vectors are formed first, then added
-    feature by feature, so one feature's bins stay in L1 cache.
+    feature by feature (one feature's bins stay in L1 cache), every bin
+    summing its rows in row order.
     """
-    q = d + 1
-    nthr = thr.shape[1]
     nfeat = feats.shape[0]
     P = total.shape[0]
-    B = 256
-    ay = np.empty(q + k)
-    V = np.zeros((B, P))
-    bins = np.empty((nfeat, B), dtype=np.int64)
-    for j in range(nfeat):
-        for b in range(nthr + 1):
-            for p in range(P):
-                hist[j, b, p] = 0.0
-    for p in range(P):
-        total[p] = 0.0
-    top = nthr - 1  # index N of the last threshold
-    for s in range(start, stop, B):
-        e = min(s + B, stop)
-        m = 0
-        for i in range(s, e):
-            w = D[i, d + k]
-            if w == 0.0:
-                continue
-            ay[0] = 1.0
-            for f in range(d):
-                ay[f + 1] = (D[i, f] - cx[f]) * gx[f]
-            ss = 0.0
-            for c in range(k):
-                t = D[i, d + c] - yc[c]
-                ay[q + c] = t
-                ss += t * t
-            for r in range(q):
-                war = w * ay[r]
-                o = off[r] - r
-                for c in range(r, q + k):
-                    V[m, o + c] = war * ay[c]
-            V[m, pl - 1] = w * ss
-            for j in range(nfeat):
-                f = feats[j]
-                x = D[i, f]
-                u = (x - lo[f]) * inv_step[f] + 0.5
-                if u < 0.0:
-                    u = 0.0
-                if u > top:
-                    u = top
-                b = int(u)
-                # |jitter| < 0.5 keeps t_b in its own half-cell, so at most one
-                # step is needed; the loops also make rounding at edges harmless.
-                while b > 0 and x <= thr[f, b - 1]:
-                    b -= 1
-                while b <= top and x > thr[f, b]:
-                    b += 1
-                bins[j, m] = b
-            m += 1
+    _prepare(hist, total, nfeat)
+    for s in range(start, stop, _BLOCK):
+        e = min(s + _BLOCK, stop)
+        m = e - s
+        _rows_to_vectors(D, s, e, 0, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats, V,
+                         bins, ay[0])
         if nfeat == 0:
             for t in range(m):
                 for p in range(P):
                     total[p] += V[t, p]
-            continue
         for j in range(nfeat):
+            _scatter(hist, j, V, bins, m)
+    _finish(hist, total, nfeat)
+
+
+@njit(parallel=True, **_JIT)
+def accumulate_parallel(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats,
+                        hist, total, V, bins, ay):
+    """accumulate on several threads, bit for bit the same result.
+
+    Within a block, threads form the stats vectors of disjoint row chunks,
+    then each thread adds whole features; every bin still sums its rows in
+    row order, so the thread count cannot change a single bit.
+    """
+    nfeat = feats.shape[0]
+    P = total.shape[0]
+    nchunk = _NCHUNK
+    csize = _BLOCK // nchunk
+    _prepare(hist, total, nfeat)
+    for s in range(start, stop, _BLOCK):
+        e = min(s + _BLOCK, stop)
+        m = e - s
+        for c in prange(nchunk):
+            cs = s + c * csize
+            ce = min(cs + csize, e)
+            if cs < ce:
+                _rows_to_vectors(D, cs, ce, c * csize, d, k, off, pl, cx, gx, yc, thr, lo,
+                                 inv_step, feats, V, bins, ay[c])
+        if nfeat == 0:
             for t in range(m):
-                b = bins[j, t]
                 for p in range(P):
-                    hist[j, b, p] += V[t, p]
-    if nfeat > 0:
-        for b in range(nthr + 1):
-            for p in range(P):
-                total[p] += hist[0, b, p]
+                    total[p] += V[t, p]
+        for j in prange(nfeat):
+            _scatter(hist, j, V, bins, m)
+    _finish(hist, total, nfeat)
 
 
 @njit(**_JIT)
@@ -472,7 +531,8 @@ class Grower:
 
     def __init__(self, D, d, k, *, max_leaves, min_weight, max_depth, n_thresholds,
                  threshold_jitter, node_jitter, ridge, x_scale, group_feats, group_ends,
-                 group_of, rng):
+                 group_of, rng, parallel=False):
+        self.accumulate = accumulate_parallel if parallel else accumulate
         self.D = D
         self.d = d
         self.k = k
@@ -491,6 +551,9 @@ class Grower:
         self.off, self.pl, self.P = stats_layout(d, k)
         nb = n_thresholds + 2
         self.hist = np.zeros((d, nb, self.P))
+        self.V = np.zeros((_BLOCK, self.P))
+        self.bins = np.zeros((d, _BLOCK), dtype=np.int64)
+        self.ay = np.zeros((_NCHUNK, d + 1 + k))
         self.total = np.zeros(self.P)
         self.suffix = np.zeros((nb, self.P))
         self.prefix = np.zeros((nb, self.P))
@@ -541,8 +604,9 @@ class Grower:
         span = hi - lo
         inv_step = np.zeros(self.d)
         inv_step[span > 0] = self.N / span[span > 0]
-        accumulate(self.D, start, stop, self.d, self.k, self.off, self.pl, cx, gx, yc, thr,
-                   lo, inv_step, feats, self.hist, self.total)
+        self.accumulate(self.D, start, stop, self.d, self.k, self.off, self.pl, cx, gx, yc,
+                        thr, lo, inv_step, feats, self.hist, self.total, self.V, self.bins,
+                        self.ay)
         j = n = -1
         child = sl = sr = np.inf
         if feats.shape[0] > 0:

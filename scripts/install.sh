@@ -17,7 +17,6 @@ fi
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 # torch==2.13.0 is pinned in pyproject.toml: pip takes the local CPU wheel.
 .venv/bin/python -m pip install -q -e ".[dev,bench]"
 echo "dockbench installed in .venv"

@@ -34,24 +34,31 @@ def _rate(fn, min_seconds: float) -> float:
 
 
 def bench_mj_step(seconds: float) -> dict:
+    """Physics steps of the single-vessel harbour model, with and without the hydrodynamics."""
     from envs.simulation import HarbourSimulation
 
     sim = HarbourSimulation(1)
     m, d = sim.model, sim.data
     sim.set_state([0], np.array([[sim.berth_xy[0] - 200, sim.berth_xy[1], 0, 2, 0, 0]]))
     d.ctrl[sim.thrust_act[0]] = [50, 50, 0]
+    hydro = sim.hydro.callback
 
-    def run():
+    def with_hydro():
+        for _ in range(200):
+            mujoco.mj_step1(m, d)
+            hydro(m, d)
+            mujoco.mj_step2(m, d)
+        return 200
+
+    def plain():
         for _ in range(200):
             mujoco.mj_step(m, d)
         return 200
 
-    with_cb = _rate(run, seconds)
-    sim.hydro.uninstall()
-    without_cb = _rate(run, seconds)
+    out = {"physics steps/s (hull + harbour, with hydrodynamics)": _rate(with_hydro, seconds),
+           "mj_step/s (hull + harbour, no hydrodynamics)": _rate(plain, seconds)}
     sim.close()
-    return {"mj_step/s (hull + harbour, hydrodynamics callback)": with_cb,
-            "mj_step/s (no callback)": without_cb}
+    return out
 
 
 def bench_single(seconds: float, seed: int) -> float:

@@ -6,7 +6,8 @@ agree. The model comes from ``compose.build_scene`` (hulls never collide with
 each other, only with the harbour), the hydrodynamics from
 ``hydrodynamics`` (a ``mjcb_passive`` callback vectorised over hulls).
 
-Stepping uses raw ``mujoco.mj_step`` with indices resolved once by name
+Stepping uses raw ``mj_step1``/``mj_step2`` around the hydrodynamic forces
+(no global ``mjcb_passive``), with indices resolved once by name
 (dm_control's named access costs ~5x plain indexing, STACK.md). After the
 substeps of a control step, ``mj_kinematics`` + ``mj_collision`` refresh geom
 poses and contacts so that the observation describes the state the agent
@@ -102,8 +103,10 @@ class HarbourSimulation:
         self.berth_heading = math.atan2(2 * (quat[0] * quat[3] + quat[1] * quat[2]),
                                         1 - 2 * (quat[2] ** 2 + quat[3] ** 2))
 
-        self.hydro = hydrodynamics.install(
-            m, self.prefixes, data=d, current_speed=current_speed, current_direction=current_direction,
+        # The explicit path (mj_step1, forces, mj_step2) keeps no process-global state: envs
+        # in one process cannot disturb each other, whatever else sets mjcb_passive.
+        self.hydro = hydrodynamics.HullHydrodynamics(
+            m, self.prefixes, current_speed=current_speed, current_direction=current_direction,
             wind_speed=wind_speed, wind_direction=wind_direction)
         self._water = self.harbour.water_polygon
         self._fromto = np.zeros(6)
@@ -192,13 +195,12 @@ class HarbourSimulation:
         ``self.contact[i]`` is True if hull i touched an obstacle at any substep.
         """
         m, d = self.model, self.data
-        if mujoco.get_mjcb_passive() is None:
-            raise RuntimeError("MuJoCo's global mjcb_passive was cleared while this simulation is live: "
-                               "its hydrodynamics would be missing (do not call mujoco.set_mjcb_passive(None) "
-                               "while envs exist; envs.hydrodynamics re-arms it on the next install)")
+        step1, step2, hydro = mujoco.mj_step1, mujoco.mj_step2, self.hydro.callback
         self.contact[:] = False
         for _ in range(self.frame_skip):
-            mujoco.mj_step(m, d)
+            step1(m, d)
+            hydro(m, d)  # adds the callback-owned forces to qfrc_passive (Fossen terms, see hydrodynamics)
+            step2(m, d)
             if d.ncon:
                 self._mark_contacts()
         self.refresh()

@@ -305,18 +305,19 @@ def test_disturbance_variants_drift_the_vessel_downstream(env_id, direction):
     e.close()
 
 
-def test_cleared_global_callback_is_detected_not_run_dry():
-    e = AsvDockingEnv()
-    e.reset(seed=0)
-    mujoco.set_mjcb_passive(None)
-    try:
-        with pytest.raises(RuntimeError, match="mjcb_passive"):
-            e.step(np.zeros(5))
-    finally:
-        e.close()
-        AsvDockingEnv().close()  # a new install re-arms the registry's callback
-    e2 = AsvDockingEnv()
-    e2.reset(seed=0)
-    e2.step(np.zeros(5))
-    assert mujoco.get_mjcb_passive() is not None
-    e2.close()
+def test_envs_ignore_the_global_passive_callback():
+    """Envs apply their hydrodynamics explicitly: a foreign or cleared mjcb_passive changes nothing."""
+    a, b = AsvDockingEnv(), AsvDockingEnv()
+    start = None
+    for env, cb in ((a, None), (b, lambda m, d: None)):
+        obs, info = env.reset(seed=4)
+        mujoco.set_mjcb_passive(cb)
+        try:
+            out = [env.step(np.full(5, 0.3))[0] for _ in range(20)]
+        finally:
+            mujoco.set_mjcb_passive(None)
+        start = out if start is None else start
+    np.testing.assert_array_equal(np.array(start), np.array(out))
+    assert start[-1][3] > 0.1  # it did move
+    a.close()
+    b.close()

@@ -179,3 +179,20 @@ def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     at_target = torch.tensor([[0.0, -1.5, 0, 0, 0, 0, 0, 0, 0]])
     assert potential(at_target, p).item() == 0.0
     assert potential(torch.tensor([[0.0, -1.5, 0.5, 1.0, 0, 0, 0, 0, 0]]), p).item() < 0
+
+
+def test_draw_starts_rule_and_evaluator_outcomes():
+    """Start k is the single env's reset(seed + k); the evaluator records each vessel's first outcome."""
+    from agents.evaluate import Evaluator, draw_starts
+
+    starts = draw_starts("AsvDocking-v0", 5, 77, chunk=2, kwargs={"max_episode_steps": 6})
+    single = gym.make("envs:AsvDocking-v0", max_episode_steps=6)
+    for k in range(5):
+        _, info = single.reset(seed=77 + k)
+        np.testing.assert_array_equal(starts[k], info["start"])
+    single.close()
+    ev = Evaluator("AsvDocking-v0", starts, kwargs={"max_episode_steps": 6}, batch=3)
+    res = ev.run(lambda obs: np.zeros((len(obs), 5), dtype=np.float32))
+    ev.close()
+    assert res["episodes"] == 5 and res["lengths"] == [6] * 5 and res["outcomes"] == ["timeout"] * 5
+    assert res["timeout_rate"] == 1.0 and res["success_rate"] == 0.0

@@ -185,13 +185,13 @@ def test_draw_starts_rule_and_evaluator_outcomes():
     """Start k is the single env's reset(seed + k); the evaluator records each vessel's first outcome."""
     from agents.evaluate import Evaluator, draw_starts
 
-    starts = draw_starts("AsvDocking-v0", 5, 77, chunk=2, kwargs={"max_episode_steps": 6})
+    starts = draw_starts("AsvDocking-v0", 5, 77, chunk=3, kwargs={"max_episode_steps": 6})
     single = gym.make("envs:AsvDocking-v0", max_episode_steps=6)
     for k in range(5):
         _, info = single.reset(seed=77 + k)
         np.testing.assert_array_equal(starts[k], info["start"])
     single.close()
-    ev = Evaluator("AsvDocking-v0", starts, kwargs={"max_episode_steps": 6}, batch=3)
+    ev = Evaluator("AsvDocking-v0", starts, kwargs={"max_episode_steps": 6}, batch=5)
     res = ev.run(lambda obs: np.zeros((len(obs), 5), dtype=np.float32))
     ev.close()
     assert res["episodes"] == 5 and res["lengths"] == [6] * 5 and res["outcomes"] == ["timeout"] * 5

@@ -37,7 +37,7 @@ the weight W, entries 1..d are Σ w z, entries q..q+k-1 are Σ w y.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 #: A split "improves the loss" (Algorithm 1) only if its gain exceeds this
 #: fraction of the node's total sum of squares about its mean: a floor for
@@ -141,7 +141,6 @@ def _finish(hist, total, nfeat):
 
 
 _BLOCK = 1024  # rows per block: a block's stats vectors (~0.9 MB) stay in L2
-_NCHUNK = 8  # row chunks per block for the threads of accumulate_parallel
 
 
 @njit(**_JIT)
@@ -155,7 +154,7 @@ def accumulate(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, fea
            puts bins 0..n on the left (eq. 4: x_f <= t_n).
     feats  features to histogram (hist row j is feature feats[j]); may be empty.
     hist   (>= len(feats), N + 2, P) and total (P,) are overwritten.
-    V (_BLOCK, P), bins (d, _BLOCK), ay (_NCHUNK, d + 1 + k): work arrays.
+    V (_BLOCK, P), bins (d, _BLOCK), ay (d + 1 + k,): work arrays.
 
     Rows go in blocks: a block's stats vectors are formed first, then added
     feature by feature (one feature's bins stay in L1 cache), every bin
@@ -168,44 +167,12 @@ def accumulate(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, fea
         e = min(s + _BLOCK, stop)
         m = e - s
         _rows_to_vectors(D, s, e, 0, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats, V,
-                         bins, ay[0])
+                         bins, ay)
         if nfeat == 0:
             for t in range(m):
                 for p in range(P):
                     total[p] += V[t, p]
         for j in range(nfeat):
-            _scatter(hist, j, V, bins, m)
-    _finish(hist, total, nfeat)
-
-
-@njit(parallel=True, **_JIT)
-def accumulate_parallel(D, start, stop, d, k, off, pl, cx, gx, yc, thr, lo, inv_step, feats,
-                        hist, total, V, bins, ay):
-    """accumulate on several threads, bit for bit the same result.
-
-    Within a block, threads form the stats vectors of disjoint row chunks,
-    then each thread adds whole features; every bin still sums its rows in
-    row order, so the thread count cannot change a single bit.
-    """
-    nfeat = feats.shape[0]
-    P = total.shape[0]
-    nchunk = _NCHUNK
-    csize = _BLOCK // nchunk
-    _prepare(hist, total, nfeat)
-    for s in range(start, stop, _BLOCK):
-        e = min(s + _BLOCK, stop)
-        m = e - s
-        for c in prange(nchunk):
-            cs = s + c * csize
-            ce = min(cs + csize, e)
-            if cs < ce:
-                _rows_to_vectors(D, cs, ce, c * csize, d, k, off, pl, cx, gx, yc, thr, lo,
-                                 inv_step, feats, V, bins, ay[c])
-        if nfeat == 0:
-            for t in range(m):
-                for p in range(P):
-                    total[p] += V[t, p]
-        for j in prange(nfeat):
             _scatter(hist, j, V, bins, m)
     _finish(hist, total, nfeat)
 
@@ -531,8 +498,7 @@ class Grower:
 
     def __init__(self, D, d, k, *, max_leaves, min_weight, max_depth, n_thresholds,
                  threshold_jitter, node_jitter, ridge, x_scale, group_feats, group_ends,
-                 group_of, rng, parallel=False):
-        self.accumulate = accumulate_parallel if parallel else accumulate
+                 group_of, rng):
         self.D = D
         self.d = d
         self.k = k
@@ -553,7 +519,7 @@ class Grower:
         self.hist = np.zeros((d, nb, self.P))
         self.V = np.zeros((_BLOCK, self.P))
         self.bins = np.zeros((d, _BLOCK), dtype=np.int64)
-        self.ay = np.zeros((_NCHUNK, d + 1 + k))
+        self.ay = np.zeros(d + 1 + k)
         self.total = np.zeros(self.P)
         self.suffix = np.zeros((nb, self.P))
         self.prefix = np.zeros((nb, self.P))
@@ -604,9 +570,8 @@ class Grower:
         span = hi - lo
         inv_step = np.zeros(self.d)
         inv_step[span > 0] = self.N / span[span > 0]
-        self.accumulate(self.D, start, stop, self.d, self.k, self.off, self.pl, cx, gx, yc,
-                        thr, lo, inv_step, feats, self.hist, self.total, self.V, self.bins,
-                        self.ay)
+        accumulate(self.D, start, stop, self.d, self.k, self.off, self.pl, cx, gx, yc, thr, lo,
+                   inv_step, feats, self.hist, self.total, self.V, self.bins, self.ay)
         j = n = -1
         child = sl = sr = np.inf
         if feats.shape[0] > 0:

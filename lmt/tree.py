@@ -5,7 +5,6 @@ from __future__ import annotations
 import numbers
 from collections import namedtuple
 
-import numba
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.exceptions import NotFittedError
@@ -124,9 +123,6 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
     output_names : None or sequence of n_outputs str
         Names for text output; default: the columns of a DataFrame Y, else
         y0, y1, ...
-    n_jobs : None, -1 or int >= 1, default None
-        Threads for the moment sums (numba): None = 1, -1 = all numba
-        threads.  The tree is bit for bit the same for any value.
     random_state : None, int or RandomState
         Drives the jitter of eqs. 5 and 6.  With both jitters 0 the tree does
         not depend on it.
@@ -154,7 +150,7 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
     def __init__(self, max_leaves=64, *, min_samples_leaf=20, max_depth=None,
                  n_thresholds=32, threshold_jitter=0.02, node_jitter=0.02,
                  ridge=1e-6, output_scale="std", feature_groups=None,
-                 output_names=None, n_jobs=None, random_state=None):
+                 output_names=None, random_state=None):
         self.max_leaves = max_leaves
         self.min_samples_leaf = min_samples_leaf
         self.max_depth = max_depth
@@ -165,7 +161,6 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         self.output_scale = output_scale
         self.feature_groups = feature_groups
         self.output_names = output_names
-        self.n_jobs = n_jobs
         self.random_state = random_state
 
     # ------------------------------------------------------------------ tags
@@ -195,9 +190,6 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
             v = getattr(self, name)
             if not _is_real(v) or not (0.0 <= v < 0.5):
                 fail(name, "a float in [0, 0.5)")
-        if self.n_jobs is not None and (not _is_int(self.n_jobs) or not (
-                self.n_jobs == -1 or self.n_jobs >= 1)):
-            fail("n_jobs", "None, -1 or an integer >= 1")
         if not _is_real(self.ridge) or not np.isfinite(self.ridge) or self.ridge < 0:
             fail("ridge", "a finite float >= 0")
         os_ = self.output_scale
@@ -308,26 +300,13 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         D[:, :d] = Xp
         D[:, d:d + k] = (Yp - y_off) / y_scale
         D[:, d + k] = wp
-        threads = 1 if self.n_jobs is None else (
-            numba.config.NUMBA_NUM_THREADS if self.n_jobs == -1
-            else min(self.n_jobs, numba.config.NUMBA_NUM_THREADS))
         grower = _grow.Grower(
             D, d, k, max_leaves=self.max_leaves, min_weight=self.min_samples_leaf,
             max_depth=self.max_depth, n_thresholds=self.n_thresholds,
             threshold_jitter=float(self.threshold_jitter), node_jitter=float(self.node_jitter),
             ridge=float(self.ridge), x_scale=x_scale, group_feats=group_feats,
-            group_ends=group_ends, group_of=group_of, rng=check_random_state(self.random_state),
-            parallel=threads > 1)
-        if threads > 1:
-            before = numba.get_num_threads()
-            numba.set_num_threads(threads)  # for this thread only
-            try:
-                grown = grower.grow()
-            finally:
-                numba.set_num_threads(before)
-        else:
-            grown = grower.grow()
-        self._store(grown, grower, y_scale, y_off)
+            group_ends=group_ends, group_of=group_of, rng=check_random_state(self.random_state))
+        self._store(grower.grow(), grower, y_scale, y_off)
         return self
 
     @staticmethod

@@ -16,7 +16,8 @@ from . import explain as _ex
 
 __all__ = ["LinearModelTree", "Rule"]
 
-_MAX_THRESHOLDS = 65536
+_MAX_THRESHOLDS = 4096  # per-node histograms hold d × (N + 2) stats vectors
+_MAX_ABS = 1e150  # squares of inputs enter the float64 moment sums
 
 
 class Rule(namedtuple("Rule", "node feature name op threshold value")):
@@ -88,7 +89,7 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         above half the data is allowed: the tree stays one leaf.
     max_depth : int >= 0 or None, default None
         Nodes at this depth are not split (0: one leaf).
-    n_thresholds : int in [1, 65536], default 32
+    n_thresholds : int in [1, 4096], default 32
         N of eq. 5: the grid has N + 1 thresholds t_0..t_N per feature.
     threshold_jitter : float in [0, 0.5), default 0.02
         r of eq. 5 (a fraction of one grid step).  Below 0.5 the thresholds
@@ -279,13 +280,17 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         if k < 1:
             raise ValueError("Y must have at least one output column, got shape %r" % (Y.shape,))
         w = self._check_weight(sample_weight, n)
+        for name, arr in (("X", X), ("y", Y)):
+            if arr.size and np.abs(arr).max() > _MAX_ABS:
+                raise ValueError(f"{name} values must be at most {_MAX_ABS:g} in magnitude "
+                                 "(their squares enter float64 moment sums)")
         names = getattr(self, "feature_names_in_", None)
         group_feats, group_ends, group_of = self._resolve_groups(d, names)
         self.n_outputs_ = k
         self.output_names_ = self._resolve_output_names(k, y_cols)
 
         keep = w > 0
-        Xp, Yp, wp = X[keep], Y[keep], w[keep]
+        Xp, Yp, wp = (X, Y, w) if keep.all() else (X[keep], Y[keep], w[keep])
         W = wp.sum()
         x_mean = (wp @ Xp) / W
         x_var = (wp @ (Xp - x_mean) ** 2) / W

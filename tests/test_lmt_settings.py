@@ -225,7 +225,8 @@ def test_one_dimensional_y_and_column_y():
     ("max_leaves", True, r"max_leaves"),
     ("min_samples_leaf", 0, r"min_samples_leaf must be an integer >= 1"),
     ("max_depth", -1, r"max_depth must be None or an integer >= 0"),
-    ("n_thresholds", 0, r"n_thresholds must be an integer in \[1, 65536\]"),
+    ("n_thresholds", 0, r"n_thresholds must be an integer in \[1, 4096\]"),
+    ("n_thresholds", 4097, r"n_thresholds"),
     ("threshold_jitter", 0.5, r"threshold_jitter must be a float in \[0, 0.5\)"),
     ("threshold_jitter", -0.01, r"threshold_jitter"),
     ("node_jitter", 1.0, r"node_jitter must be a float in \[0, 0.5\)"),
@@ -255,6 +256,14 @@ def test_non_finite_training_data_raises(where, bad):
     (X if where == "X" else Y)[5, 0] = bad
     with pytest.raises(ValueError, match="NaN|infinity"):
         LinearModelTree().fit(X, Y)
+
+
+def test_values_too_large_for_moment_sums_raise():
+    X, Y = mlp_like(100)
+    with pytest.raises(ValueError, match="X values must be at most"):
+        LinearModelTree().fit(X * 1e160, Y)
+    with pytest.raises(ValueError, match="y values must be at most"):
+        LinearModelTree().fit(X, Y * 1e160)
 
 
 @pytest.mark.parametrize("w,match", [

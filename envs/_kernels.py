@@ -112,3 +112,26 @@ def observe(qpos, qvel, qpos_adr, dof_adr, berth_x, berth_y, berth_heading, cont
         nu[i, 0], nu[i, 1], nu[i, 2] = u, v, r
         berth_distance[i] = math.hypot(dx, dy)
         speed[i] = math.hypot(u, v)
+
+
+@numba.njit(cache=True, nogil=True)
+def apply_commands(actions, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale,
+                   slew_act, slew_actadr, control_dt, slew_rate, commands):
+    """Normalised actions (clipped) → physical commands → actuator controls, for n hulls.
+
+    The command map is ``vessel.action_to_command`` (piecewise linear, 0 ↦ 0;
+    tests check they agree); hulls whose episode ended get a zero command.
+    Thrust ctrl is the command over gain × gear (kN); the azimuth slew ctrl is the
+    rate that reaches the commanded angle in one control step, within ±slew_rate.
+    """
+    n = actions.shape[0]
+    for i in range(n):
+        for j in range(5):
+            a = actions[i, j]
+            c = a * command_high[j] if a >= 0.0 else -a * command_low[j]
+            commands[i, j] = 0.0 if done[i] else c
+        for j in range(3):
+            ctrl[thrust_act[i, j]] = commands[i, j] / thrust_scale[i, j]
+        for j in range(2):
+            rate = (commands[i, 3 + j] - act[slew_actadr[i, j]]) / control_dt
+            ctrl[slew_act[i, j]] = min(max(rate, -slew_rate), slew_rate)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from . import task as task_lib
-from .simulation import HarbourSimulation, action_to_command
+from .simulation import HarbourSimulation
 
 OBS_NAMES = ("x_tilde", "y_tilde", "psi_tilde", "u", "v", "r", "l", "d_o", "psi_tilde_o")
 ACTION_NAMES = ("f1", "f2", "f3", "alpha1", "alpha2")
@@ -136,7 +136,7 @@ class DockingEpisodes:
         self.sim, self.task = sim, task
         self.max_episode_steps = int(max_episode_steps)
         self.start_kwargs = start_kwargs
-        self.bounds = tuple(float(b) for b in sim.harbour.bounds)  # (x_min, y_min, x_max, y_max) m
+        self.bounds = np.array(sim.harbour.bounds, dtype=np.float64)  # (x_min, y_min, x_max, y_max) m
         n = sim.n
         self.steps = np.zeros(n, dtype=np.int64)
         self.prev_distance = np.zeros(n)
@@ -170,25 +170,23 @@ class DockingEpisodes:
         until they are reset; their results must be ignored by the caller.
         """
         sim, task = self.sim, self.task
-        commands = action_to_command(actions)
-        commands[self.done] = 0.0
-        sim.command(commands)
+        n = sim.n
+        commands = sim.command_actions(np.ascontiguousarray(actions, dtype=np.float64), self.done)
         sim.step()
         self.steps += 1
         sensed = sim.observe()
         d = sensed["berth_distance"]
         obs = sensed["obs"]
-        pose = sensed["pose"]
-        xmin, ymin, xmax, ymax = self.bounds
-        left_area = ((d > task.max_berth_distance) | (pose[:, 0] < xmin) | (pose[:, 0] > xmax)
-                     | (pose[:, 1] < ymin) | (pose[:, 1] > ymax))
-        terms, outcome = task_lib.evaluate(task, self.prev_distance, d, obs[:, 2], sensed["speed"],
-                                           obs[:, 7], actions, sim.contact, left_area)
-        self.prev_distance = d.copy()
-        terminated = (outcome != task_lib.RUNNING) | left_area
-        truncated = ~terminated & (self.steps >= self.max_episode_steps)
-        outcome[(outcome == task_lib.RUNNING) & (truncated | left_area)] = task_lib.TIMEOUT
-        reward = terms.sum(axis=1)
+        terms = np.empty((n, len(task_lib.REWARD_TERMS)))
+        outcome = np.empty(n, dtype=np.int8)
+        left_area = np.empty(n, dtype=bool)
+        terminated = np.empty(n, dtype=bool)
+        truncated = np.empty(n, dtype=bool)
+        reward = np.empty(n)
+        task_lib.step_kernel(task.params, self.bounds, self.max_episode_steps, self.steps, self.prev_distance,
+                             d, obs[:, 2], sensed["speed"], sensed["obstacle_distance"], actions, sim.contact,
+                             sensed["pose"], terms, outcome, left_area, terminated, truncated, reward)
+        self.prev_distance[:] = d
         self.done |= terminated | truncated
         info = {f"reward_{k}": terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}
         info.update(outcome_code=outcome, left_area=left_area, berth_distance=d.copy(), command=commands,

@@ -114,7 +114,8 @@ class HarbourSimulation:
         # Views and constants resolved once: MjData attribute access costs 0.2-2 µs each.
         self._qpos, self._qvel, self._act, self._ctrl = d.qpos, d.qvel, d.act, d.ctrl
         self._geom_xpos = d.geom_xpos
-        self._thrust_gear = m.actuator_gear[self.thrust_act, 0].copy()
+        # Newton of thrust per unit of ctrl/act: force = gain · gear · act (vessel.xml: ctrl in kN).
+        self._thrust_scale = m.actuator_gainprm[self.thrust_act, 0] * m.actuator_gear[self.thrust_act, 0]
         self._thrust_actadr_flat = self.thrust_actadr.ravel()
         self._obstacle_geoms32 = self.obstacle_geoms.astype(np.int32)
         self._hull_geoms32 = self.hull_geom.astype(np.int32)
@@ -169,7 +170,7 @@ class HarbourSimulation:
     def thruster_state(self) -> np.ndarray:
         """(n, 5) actual [f1, f2, f3 (N), α1, α2 (rad)] after lag and slew."""
         out = np.empty((self.n, 5))
-        out[:, :3] = self._act[self.thrust_actadr] * self._thrust_gear
+        out[:, :3] = self._act[self.thrust_actadr] * self._thrust_scale
         out[:, 3:] = self._qpos[self.az_qpos_adr]
         return out
 
@@ -184,9 +185,20 @@ class HarbourSimulation:
         idx = slice(None) if hulls is None else np.asarray(hulls)
         commands = np.asarray(commands, dtype=np.float64).reshape(-1, 5)
         ctrl = self._ctrl
-        ctrl[self.thrust_act[idx]] = commands[:, :3] / self._thrust_gear[idx]
+        ctrl[self.thrust_act[idx]] = commands[:, :3] / self._thrust_scale[idx]
         rate = (commands[:, 3:] - self._act[self.slew_actadr[idx]]) / self.control_dt
         ctrl[self.slew_act[idx]] = np.clip(rate, -self.slew_rate, self.slew_rate)
+
+    def command_actions(self, actions: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """``command`` for all hulls from clipped normalised actions (n, 5); ended hulls get zero.
+
+        Returns the physical commands (n, 5). One compiled pass (``_kernels.apply_commands``).
+        """
+        commands = np.empty((self.n, 5))
+        _kernels.apply_commands(actions, done, vessel.COMMAND_HIGH, vessel.COMMAND_LOW, self._ctrl, self._act,
+                                self.thrust_act, self._thrust_scale, self.slew_act, self.slew_actadr,
+                                self.control_dt, float(self.slew_rate), commands)
+        return commands
 
     # -------------------------------------------------------------- stepping
     def step(self) -> None:

@@ -103,44 +103,74 @@ _P = {f.name: i for i, f in enumerate(dataclasses.fields(DockingTask))}
     "proximity_length", "c_effort", "c_time", "r_docked", "r_crashed", "r_left_area"))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hull_terms(p, i, prev_d, d, heading_error, speed, obstacle_distance, action, contact, left_area,
+                terms, outcome):
+    """Outcome code and the 7 reward terms (REWARD_TERMS order) of hull i.
+
+    The only implementation of the task's formulas (module docstring); every
+    public function here is a view of it.
+    """
+    n_act = action.shape[1]
+    if contact[i]:
+        code = CRASHED
+    elif d[i] <= p[_POS_TOL] and abs(heading_error[i]) <= p[_HEAD_TOL] and speed[i] <= p[_SPEED_TOL]:
+        code = DOCKED
+    else:
+        code = RUNNING
+    outcome[i] = code
+    terms[i, 0] = p[_C_PROG] * (prev_d[i] - d[i])
+    terms[i, 1] = -p[_C_HEAD] * (abs(heading_error[i]) / math.pi) * math.exp(-d[i] / p[_L_HEAD])
+    allowed = p[_U_BERTH] + d[i] / p[_T_BRAKE]
+    terms[i, 2] = -p[_C_SPEED] * max(0.0, speed[i] - allowed)
+    lo = p[_L_PROX]
+    terms[i, 3] = -p[_C_PROX] * math.exp(-max(obstacle_distance[i], 0.0) / lo) * (1.0 - math.exp(-d[i] / lo))
+    sq = 0.0
+    for j in range(n_act):
+        sq += action[i, j] * action[i, j]
+    terms[i, 4] = -p[_C_EFF] * sq / n_act
+    terms[i, 5] = -p[_C_TIME]
+    if code == DOCKED:
+        terms[i, 6] = p[_R_DOCK]
+    elif code == CRASHED:
+        terms[i, 6] = p[_R_CRASH]
+    elif left_area[i]:
+        terms[i, 6] = p[_R_LEFT]
+    else:
+        terms[i, 6] = 0.0
+
+
 @numba.njit(cache=True, nogil=True)
 def _evaluate(p, prev_d, d, heading_error, speed, obstacle_distance, action, contact, left_area,
               terms, outcome):
-    """Outcome code and the 7 reward terms (REWARD_TERMS order) of each hull, in one pass.
+    for i in range(d.shape[0]):
+        _hull_terms(p, i, prev_d, d, heading_error, speed, obstacle_distance, action, contact,
+                    left_area, terms, outcome)
 
-    The only implementation of the task's formulas (module docstring); ``classify``
-    and ``reward_terms`` are views of it.
+
+@numba.njit(cache=True, nogil=True)
+def step_kernel(p, bounds, max_steps, steps, prev_d, d, heading_error, speed, obstacle_distance, action,
+                contact, pose, terms, outcome, left_area, terminated, truncated, reward):
+    """One control step's task logic for n hulls, in place: left_area, terms, outcome
+    (TIMEOUT included), terminated, truncated and reward (the sum of the terms).
+
+    ``bounds`` = (x_min, y_min, x_max, y_max) of the water (m); leaving them or
+    going beyond ``max_berth_distance`` ends the episode as a timeout.
     """
-    n = d.shape[0]
-    n_act = action.shape[1]
-    for i in range(n):
-        if contact[i]:
-            code = CRASHED
-        elif (d[i] <= p[_POS_TOL] and abs(heading_error[i]) <= p[_HEAD_TOL]
-              and speed[i] <= p[_SPEED_TOL]):
-            code = DOCKED
-        else:
-            code = RUNNING
-        outcome[i] = code
-        terms[i, 0] = p[_C_PROG] * (prev_d[i] - d[i])
-        terms[i, 1] = -p[_C_HEAD] * (abs(heading_error[i]) / math.pi) * math.exp(-d[i] / p[_L_HEAD])
-        allowed = p[_U_BERTH] + d[i] / p[_T_BRAKE]
-        terms[i, 2] = -p[_C_SPEED] * max(0.0, speed[i] - allowed)
-        lo = p[_L_PROX]
-        terms[i, 3] = -p[_C_PROX] * math.exp(-max(obstacle_distance[i], 0.0) / lo) * (1.0 - math.exp(-d[i] / lo))
-        sq = 0.0
-        for j in range(n_act):
-            sq += action[i, j] * action[i, j]
-        terms[i, 4] = -p[_C_EFF] * sq / n_act
-        terms[i, 5] = -p[_C_TIME]
-        if code == DOCKED:
-            terms[i, 6] = p[_R_DOCK]
-        elif code == CRASHED:
-            terms[i, 6] = p[_R_CRASH]
-        elif left_area[i]:
-            terms[i, 6] = p[_R_LEFT]
-        else:
-            terms[i, 6] = 0.0
+    for i in range(d.shape[0]):
+        x, y = pose[i, 0], pose[i, 1]
+        left_area[i] = (d[i] > p[_MAX_D] or x < bounds[0] or y < bounds[1] or x > bounds[2]
+                        or y > bounds[3])
+        _hull_terms(p, i, prev_d, d, heading_error, speed, obstacle_distance, action, contact,
+                    left_area, terms, outcome)
+        terminated[i] = outcome[i] != RUNNING or left_area[i]
+        truncated[i] = (not terminated[i]) and steps[i] >= max_steps
+        if outcome[i] == RUNNING and (truncated[i] or left_area[i]):
+            outcome[i] = TIMEOUT
+        total = 0.0
+        for j in range(terms.shape[1]):
+            total += terms[i, j]
+        reward[i] = total
 
 
 def evaluate(task: DockingTask, prev_berth_distance, berth_distance, heading_error, speed,

@@ -321,3 +321,31 @@ def test_envs_ignore_the_global_passive_callback():
     assert start[-1][3] > 0.1  # it did move
     a.close()
     b.close()
+
+
+def test_compiled_command_map_equals_vessel_action_to_command(env):
+    from envs import vessel
+
+    rng = np.random.default_rng(2)
+    env.reset(seed=0)
+    actions = np.clip(rng.normal(0, 0.7, (1, 5)), -1, 1)
+    for done in (False, True):
+        cmd = env.sim.command_actions(actions, np.array([done]))
+        want = np.zeros((1, 5)) if done else vessel.action_to_command(actions)
+        np.testing.assert_allclose(cmd, want, rtol=1e-15, atol=0)
+        ctrl = env.sim.data.ctrl[env.sim.thrust_act[0]]
+        np.testing.assert_allclose(ctrl * 1000.0, want[0, :3], rtol=1e-12)
+
+
+def test_thrusters_settle_on_the_commanded_thrust_and_angle():
+    """Through the MJCF lag and slew: after 10 s of one command the thrusters deliver it (N, rad)."""
+    e = AsvDockingEnv()
+    e.reset(seed=0)
+    action = np.array([0.5, -0.4, 0.8, 0.3, -0.6])
+    for _ in range(40):
+        _, _, term, trunc, info = e.step(action)
+        assert not (term or trunc)
+    np.testing.assert_allclose(info["thrusters"][:3], info["command"][:3], rtol=1e-3)
+    np.testing.assert_allclose(info["thrusters"][3:], info["command"][3:], atol=np.radians(0.5))
+    assert info["command"][0] == pytest.approx(50e3) and info["command"][1] == pytest.approx(-28e3)
+    e.close()

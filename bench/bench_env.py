@@ -82,10 +82,10 @@ def bench_single(seconds: float, seed: int) -> float:
     return rate
 
 
-def bench_batched(n: int, seconds: float, seed: int) -> float:
+def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32) -> float:
     from envs.batched import AsvDockingVectorEnv
 
-    vec = AsvDockingVectorEnv(n)
+    vec = AsvDockingVectorEnv(n, hulls_per_model=hulls_per_model)
     vec.reset(seed=seed)
     actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
     state = {"k": 0}
@@ -98,6 +98,31 @@ def bench_batched(n: int, seconds: float, seed: int) -> float:
 
     rate = _rate(run, seconds)
     vec.close()
+    return rate
+
+
+def bench_loop(n: int, seconds: float, seed: int) -> float:
+    """The other route: n single-hull models (one MjData each) stepped in a Python loop."""
+    from envs.docking import AsvDockingEnv
+
+    envs_ = [AsvDockingEnv() for _ in range(n)]
+    for i, e in enumerate(envs_):
+        e.reset(seed=seed + i)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
+    state = {"k": 0}
+
+    def run():
+        for _ in range(10):
+            k = state["k"] = (state["k"] + 1) % 50
+            for i, e in enumerate(envs_):
+                _, _, term, trunc, _ = e.step(actions[k, i])
+                if term or trunc:
+                    e.reset()
+        return 10 * n
+
+    rate = _rate(run, seconds)
+    for e in envs_:
+        e.close()
     return rate
 
 
@@ -139,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, rate in bench_mj_step(seconds).items():
         rows.append([name, f"{rate:,.0f}", ""])
+    rows[0][2] = f"ceiling for the single env at 5 substeps: {float(rows[0][1].replace(',', '')) / 5:,.0f} steps/s"
     single = bench_single(seconds, args.seed)
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
                  f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}"])
@@ -148,6 +174,16 @@ def main(argv: list[str] | None = None) -> int:
         rows.append([f"batched env, {n} vessels, vessel-steps/s", f"{batched[n]:,.0f}",
                      f"goal ≥ {GOAL_BATCHED:,}: {'PASS' if batched[n] >= GOAL_BATCHED else 'FAIL'}; "
                      f"{batched[n] / single:.2f}× single"])
+    n_big = sizes[-1]
+    for k in ((2,) if args.quick else (16, 64, 256)):
+        rate = bench_batched(n_big, seconds, args.seed, hulls_per_model=k)
+        rows.append([f"batched env, {n_big} vessels in models of {k} hulls, vessel-steps/s", f"{rate:,.0f}",
+                     f"route: fewer, bigger models (default 32 per model: {batched[n_big]:,.0f})"])
+    loop = bench_loop(4 if args.quick else 16, seconds, args.seed)
+    rows.append([f"loop over {4 if args.quick else 16} single-hull models (one MjData each), vessel-steps/s",
+                 f"{loop:,.0f}", "route: no batching"])
+    rows.append(["mujoco.rollout", "n/a", "not usable: the hydrodynamic forces are computed in Python "
+                 "each substep, rollout steps in C threads without them"])
     cheetah = bench_half_cheetah(seconds, args.seed)
     if cheetah is not None:
         rows.append(["HalfCheetah-v5 (gymnasium), env steps/s", f"{cheetah:,.0f}",

@@ -26,7 +26,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from . import task as task_lib
-from .episodes import DockingConfig, check_actions, parse_start
+from .episodes import DockingConfig, StepResult, check_actions, parse_start
 
 
 class AsvDockingVectorEnv(gym.vector.VectorEnv):
@@ -152,12 +152,12 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             raise RuntimeError(f"vessels {pending.tolist()} ended their episodes; reset them with "
                                "reset(options={'reset_mask': mask}) before stepping (autoreset DISABLED)")
         parts = [ep.step(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
-        obs = np.concatenate([p[0] for p in parts])
-        reward = np.concatenate([p[1] for p in parts])
-        terminated = np.concatenate([p[2] for p in parts])
-        truncated = np.concatenate([p[3] for p in parts])
-        info = {key: np.concatenate([p[4][key] for p in parts]) for key in parts[0][4]}
-        outcome = info.pop("outcome_code")
+        res = StepResult(*(np.concatenate(field) for field in zip(*parts))) if len(parts) > 1 else parts[0]
+        obs, reward, terminated, truncated = res.obs, res.reward, res.terminated, res.truncated
+        outcome = res.outcome
+        info = {f"reward_{k}": res.terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}
+        info.update(left_area=res.left_area, berth_distance=res.berth_distance, command=res.command,
+                    thrusters=res.thrusters, pose=res.pose, steps=res.steps)
         info["outcome"] = np.array([task_lib.OUTCOME_NAMES[c] for c in outcome], dtype=object)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and pending.size:
             # Those vessels were done at the previous step: this step only resets them.

@@ -14,6 +14,8 @@ from .episodes import ACTION_NAMES, OBS_NAMES, DockingConfig, check_actions, par
 
 __all__ = ["AsvDockingEnv", "OBS_NAMES", "ACTION_NAMES"]
 
+_REWARD_KEYS = tuple(f"reward_{k}" for k in task_lib.REWARD_TERMS)
+
 
 class AsvDockingEnv(gym.Env):
     """Dock R/V Gunnerus (3-DOF MuJoCo hull, two azimuths aft, one bow tunnel) at a berth.
@@ -113,10 +115,13 @@ class AsvDockingEnv(gym.Env):
         if self.episodes.done[0]:
             raise RuntimeError("step() called after the episode ended; call reset()")
         a = check_actions(action, (5,))
-        obs, reward, terminated, truncated, info = self.episodes.step(a[None])
-        out = {k: (v[0].copy() if v.ndim > 1 else v[0].item()) for k, v in info.items()}
-        out["outcome"] = task_lib.OUTCOME_NAMES[out.pop("outcome_code")]
-        return obs[0].astype(np.float32), float(reward[0]), bool(terminated[0]), bool(truncated[0]), out
+        res = self.episodes.step(a[None])
+        info = dict(zip(_REWARD_KEYS, res.terms[0].tolist()))
+        info.update(outcome=task_lib.OUTCOME_NAMES[res.outcome[0]], left_area=bool(res.left_area[0]),
+                    berth_distance=float(res.berth_distance[0]), command=res.command[0],
+                    thrusters=res.thrusters[0], pose=res.pose[0], steps=int(res.steps[0]))
+        return (res.obs[0].astype(np.float32), float(res.reward[0]), bool(res.terminated[0]),
+                bool(res.truncated[0]), info)
 
     def render(self):
         if self.render_mode != "rgb_array":

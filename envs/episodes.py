@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, NamedTuple
+
+import numba
 
 import numpy as np
 
@@ -47,16 +49,46 @@ def parse_start(start: Any, where: str = "options['start']") -> np.ndarray:
     return arr
 
 
+@numba.njit(cache=True, nogil=True)
+def _clip_finite(a, out) -> bool:
+    """out = clip(a, -1, 1); False if any entry is not finite."""
+    flat_in, flat_out = a.ravel(), out.ravel()
+    for i in range(flat_in.shape[0]):
+        x = flat_in[i]
+        if not math.isfinite(x):
+            return False
+        flat_out[i] = min(max(x, -1.0), 1.0)
+    return True
+
+
 def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Validate normalised actions of ``shape`` and clip them to [-1, 1] (documented clipping)."""
-    a = np.asarray(actions, dtype=np.float64)
+    a = np.ascontiguousarray(actions, dtype=np.float64)
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape} ([f1, f2, f3, alpha1, alpha2] in [-1, 1]), "
                          f"got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    out = np.empty(shape)
+    if not _clip_finite(a, out):
         bad = np.argwhere(~np.isfinite(a)).tolist()
         raise ValueError(f"action must be finite (allowed range [-1, 1]); non-finite entries at {bad}")
-    return np.clip(a, -1.0, 1.0)
+    return out
+
+
+class StepResult(NamedTuple):
+    """One control step of n hulls (arrays of length n; rows for 2-D ones)."""
+
+    obs: np.ndarray  # (n, 9), float64
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    terms: np.ndarray  # (n, 7) in task.REWARD_TERMS order
+    outcome: np.ndarray  # task outcome codes
+    left_area: np.ndarray
+    berth_distance: np.ndarray
+    command: np.ndarray  # (n, 5) physical command [N, N, N, rad, rad]
+    thrusters: np.ndarray  # (n, 5) actual thruster state after lag and slew
+    pose: np.ndarray  # (n, 3) world [x, y, psi]
+    steps: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,7 +220,5 @@ class DockingEpisodes:
                              sensed["pose"], terms, outcome, left_area, terminated, truncated, reward)
         self.prev_distance[:] = d
         self.done |= terminated | truncated
-        info = {f"reward_{k}": terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}
-        info.update(outcome_code=outcome, left_area=left_area, berth_distance=d.copy(), command=commands,
-                    thrusters=sim.thruster_state(), pose=sensed["pose"].copy(), steps=self.steps.copy())
-        return obs.copy(), reward, terminated, truncated, info
+        return StepResult(obs.copy(), reward, terminated, truncated, terms, outcome, left_area, d.copy(),
+                          commands, sim.thruster_state(), sensed["pose"].copy(), self.steps.copy())

@@ -23,4 +23,4 @@ def test_bench_env_quick_writes_table(tmp_path):
     record = json.loads((tmp_path / "benchmark.json").read_text())
     assert "single env" in md and "batched env, 4 vessels" in md
     assert record["provenance"]["command"].startswith("python -m bench.bench_env")
-    assert all(float(r["rate"].replace(",", "")) > 0 for r in record["rows"])
+    assert all(float(r["rate"].replace(",", "")) > 0 for r in record["rows"] if r["rate"] != "n/a")

@@ -1,11 +1,20 @@
 """Linear model trees: a transparent, real-time surrogate (paper §III).
 
     from lmt import LinearModelTree
-    tree = LinearModelTree(max_leaves=681, min_samples_leaf=50).fit(X, Y)
-    action = tree.predict(X); attributions = tree.explain(X)   # eq. 8
+    tree = LinearModelTree(max_leaves=681, min_samples_leaf=50, random_state=0)
+    tree.fit(X, Y)                      # X (n, d), Y (n,) or (n, k); sample_weight=
+    Y_hat = tree.predict(X)             # eq. 7 in each row's leaf
+    I = tree.explain(X)                 # eq. 8, (n, k, d); 1-D x → (k, d)
+    leaf = tree.predict_explain_one(x, out_action, out_attr)   # control loop, ~2 µs
+    tree.decision_rules(x)              # [Rule(node, feature, name, op, threshold, value)]
+    print(tree.export_text())           # whole tree with leaf equations
+    tree.save("tree.json"); tree = LinearModelTree.load("tree.json")
 
-lmt depends on numpy, numba, scipy and scikit-learn only; it knows nothing
-of the environment, the agent or torch.
+Modules: tree (the estimator), _grow (Algorithm 1 and the moment kernels),
+explain (compiled prediction/attribution kernels), io (versioned JSON).
+lmt depends on numpy, numba, scipy and scikit-learn only; it knows nothing of
+the environment, the agent or torch.  The numba kernels compile on first use
+(about 9 s, once per machine: cached next to the sources).
 """
 
 from .io import TreeFileError, load, save

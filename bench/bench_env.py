@@ -3,7 +3,9 @@
 ``python -m bench.bench_env [--quick] [--out results/env]`` prints a Markdown table
 and writes ``results/env/benchmark.md`` and ``.json`` (command, seed, git revision).
 Everything runs on one core (torch not involved; MuJoCo is single-threaded here)
-and in one process, so the ratios are comparable within the run.
+and in one process, so the ratios are comparable within the run. Rates are per
+CPU-second of this process (``time.process_time``), which other load on the
+shared cores disturbs far less than wall time.
 """
 
 from __future__ import annotations
@@ -23,11 +25,15 @@ GOAL_BATCHED = 30_000  # vessel-steps/s
 
 
 def _rate(fn, min_seconds: float) -> float:
-    """Calls per second of ``fn`` (which returns how many units it did), best of 3 repeats."""
+    """Units per CPU-second of ``fn`` (which returns how many units it did), best of 3 repeats.
+
+    CPU time of this process, not wall time: the 2 cores here are shared, and
+    another busy process stretches wall time but not (much) our CPU time.
+    """
     best = 0.0
     for _ in range(3):
-        done, t0 = 0, time.perf_counter()
-        while (elapsed := time.perf_counter() - t0) < min_seconds:
+        done, t0 = 0, time.process_time()
+        while (elapsed := time.process_time() - t0) < min_seconds:
             done += fn()
         best = max(best, done / elapsed)
     return best
@@ -193,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
 
     sim = HarbourSimulation(1)
     setting = (f"physics step {sim.model.opt.timestep} s × {sim.frame_skip} substeps = "
-               f"{sim.control_dt} s control step; one process, one core")
+               f"{sim.control_dt} s control step; one process, one thread; rates per CPU-second; "
+               f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     sim.close()
     table = markdown_table(["measure", "rate", "note"], rows)
     prov = provenance(["python", "-m", "bench.bench_env", *(argv if argv is not None else sys.argv[1:])],

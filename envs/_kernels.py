@@ -135,3 +135,26 @@ def apply_commands(actions, done, command_high, command_low, ctrl, act, thrust_a
         for j in range(2):
             rate = (commands[i, 3 + j] - act[slew_actadr[i, j]]) / control_dt
             ctrl[slew_act[i, j]] = min(max(rate, -slew_rate), slew_rate)
+
+
+if AVAILABLE:
+    @numba.njit(cache=False, nogil=True)
+    def sense(model_addr, data_addr, hull_geoms, geom_xpos, obstacle_geoms, obstacle_centre, obstacle_radius,
+              hull_radius, sensor_range, fromto, qpos, qvel, act, qpos_adr, dof_adr, az_qpos_adr,
+              thrust_actadr, thrust_scale, berth, contact, d_o, p_o, obs, pose, nu, berth_distance, speed,
+              thrusters):
+        """The whole per-step sensing in one call: nearest obstacle, observation, thruster state."""
+        n = hull_geoms.shape[0]
+        centres = np.empty((n, 2))
+        for i in range(n):
+            centres[i, 0] = geom_xpos[hull_geoms[i], 0]
+            centres[i, 1] = geom_xpos[hull_geoms[i], 1]
+        nearest_obstacles(model_addr, data_addr, hull_geoms, centres, obstacle_geoms, obstacle_centre,
+                          obstacle_radius, hull_radius, sensor_range, d_o, p_o, fromto)
+        observe(qpos, qvel, qpos_adr, dof_adr, berth[0], berth[1], berth[2], contact, d_o, p_o, obs, pose,
+                nu, berth_distance, speed)
+        for i in range(n):
+            for j in range(3):
+                thrusters[i, j] = act[thrust_actadr[i, j]] * thrust_scale[i, j]
+            for j in range(2):
+                thrusters[i, 3 + j] = qpos[az_qpos_adr[i, j]]

@@ -221,4 +221,4 @@ class DockingEpisodes:
         self.prev_distance[:] = d
         self.done |= terminated | truncated
         return StepResult(obs.copy(), reward, terminated, truncated, terms, outcome, left_area, d.copy(),
-                          commands, sim.thruster_state(), sensed["pose"].copy(), self.steps.copy())
+                          commands, sensed["thrusters"].copy(), sensed["pose"].copy(), self.steps.copy())

@@ -121,7 +121,18 @@ class HarbourSimulation:
         self._hull_geoms32 = self.hull_geom.astype(np.int32)
         self._sensed = {"obs": np.zeros((n, 9)), "pose": np.zeros((n, 3)), "nu": np.zeros((n, 3)),
                         "berth_distance": np.zeros(n), "speed": np.zeros(n),
-                        "obstacle_point": np.zeros((n, 2)), "obstacle_distance": np.zeros(n)}
+                        "obstacle_point": np.zeros((n, 2)), "obstacle_distance": np.zeros(n),
+                        "thrusters": np.zeros((n, 5))}
+        o = self._sensed
+        # Every argument of the compiled sensing pass, resolved once (views of MjModel/MjData buffers,
+        # which MuJoCo never reallocates).
+        self._sense_args = (
+            m._address, d._address, self._hull_geoms32, d.geom_xpos, self._obstacle_geoms32, self.obstacle_centre,
+            self.obstacle_radius, self.hull_radius, self.sensor_range, self._fromto, d.qpos, d.qvel, d.act,
+            self.qpos_adr, self.dof_adr, self.az_qpos_adr, self.thrust_actadr, self._thrust_scale,
+            np.array([self.berth_xy[0], self.berth_xy[1], self.berth_heading]), self.contact,
+            o["obstacle_distance"], o["obstacle_point"], o["obs"], o["pose"], o["nu"], o["berth_distance"],
+            o["speed"], o["thrusters"])
         self.set_state(np.arange(n), np.zeros((n, 6)))
         self.refresh()
 
@@ -281,9 +292,13 @@ class HarbourSimulation:
     def observe(self) -> dict[str, np.ndarray]:
         """Everything the task and the observation need, per hull (arrays reused between calls)."""
         out = self._sensed
-        d_o, p_o = self.nearest_obstacle()
+        if _kernels.AVAILABLE:
+            _kernels.sense(*self._sense_args)
+            return out
+        d_o, p_o = self.nearest_obstacle_python()
         out["obstacle_distance"][:] = d_o
         out["obstacle_point"][:] = p_o
+        out["thrusters"][:] = self.thruster_state()
         _kernels.observe(self._qpos, self._qvel, self.qpos_adr, self.dof_adr, self.berth_xy[0],
                          self.berth_xy[1], self.berth_heading, self.contact, d_o, p_o, out["obs"],
                          out["pose"], out["nu"], out["berth_distance"], out["speed"])

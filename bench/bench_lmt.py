@@ -1054,6 +1054,11 @@ def _t(r: dict) -> float:
     return float(r["fit_s"] if v is None else v)
 
 
+def _tie(r: float) -> str:
+    return (" (within 0.5 %: the same least-squares objective, in effect a tie)"
+            if abs(r - 1.0) < 0.005 else "")
+
+
 def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
     """Issue 3's goals, each from rows of this run (PASS / FAIL / MISSING).
     Times are CPU seconds of one-thread fits (wall seconds in the detail)."""
@@ -1101,7 +1106,7 @@ def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
     if lmt and lgbm:
         r = lmt["mae_mean"] / lgbm["mae_mean"]
         add(f"MAE LMT < LightGBM linear_tree ({L} leaves, n={n})", r < 1.0, r,
-            f"LMT {lmt['mae_mean']:.5f} / LightGBM {lgbm['mae_mean']:.5f} = {r:.3f}")
+            f"LMT {lmt['mae_mean']:.6f} / LightGBM {lgbm['mae_mean']:.6f} = {r:.4f}{_tie(r)}")
     else:
         add(f"MAE LMT < LightGBM linear_tree ({L} leaves, n={n})", None, None, "row missing")
 
@@ -1115,7 +1120,8 @@ def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
                 add(name, None, None, "LMT row missing")
                 continue
             r = ours["mae_mean"] / r_lt["mae_mean"]
-            add(name, r < 1.0, r, f"LMT {ours['mae_mean']:.5f} / linear-tree {r_lt['mae_mean']:.5f} = {r:.3f}")
+            add(name, r < 1.0, r, f"LMT {ours['mae_mean']:.6f} / linear-tree {r_lt['mae_mean']:.6f} = "
+                                  f"{r:.4f}{_tie(r)}")
     else:
         add("MAE LMT < linear-tree at equal leaves", None, None,
             runner.skipped.get("linear-tree", "row missing"))
@@ -1224,6 +1230,9 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
           f"{machine['loadavg_start'][0]:.2f}, end {machine['loadavg_end'][0]:.2f} (machine shared)",
           f"- versions: " + ", ".join(f"{k} {v}" for k, v in versions.items()) +
           (f"; linear-tree venv: " + ", ".join(f"{k} {v}" for k, v in lt_versions.items()) if lt_versions else ""),
+          f"- rows computed by this invocation: {sum(not r.get('from_cache') for r in runner.rows.values())}"
+          f" of {len(runner.rows)}; the others come from the row cache (each row's git revision, date "
+          f"and load average are in benchmark.json; the table notes rows made at another revision)",
           f"- min_samples_leaf = {s.min_samples_leaf} for every tree; Y test std per output "
           + ", ".join(f"{v:.4f}" for v in runner.data.Y_test.std(axis=0)),
           "", "## Fit time and test MAE", "", fit_table(runner, extrap), "",
@@ -1262,7 +1271,7 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
     md += ["## How each peer is run", "",
            "- LMT: `lmt.LinearModelTree(max_leaves=L, min_samples_leaf=M, random_state=seed)`, other "
            "settings at their defaults (recorded per row in benchmark.json); a warm-up fit compiles its "
-           f"kernels before timing ({_LMT_WARM.get('t', float('nan')):.2f} s this run, not counted).",
+           f"kernels before timing ({_warm_text(runner)}, not counted).",
            "- CART: `DecisionTreeRegressor(max_leaf_nodes=L, min_samples_leaf=M)`, exact splits, one "
            "multi-output tree on standardised outputs.",
            "- LightGBM: one booster per output, `linear_tree=True, num_leaves=L, min_data_in_leaf=M, "
@@ -1289,6 +1298,13 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
     _atomic_write_text(out / "benchmark.md", text)
     _atomic_write_text(out / "benchmark.json", json.dumps(blob, indent=1, default=_json_default))
     return text, blob
+
+
+def _warm_text(runner: Runner) -> str:
+    if "t" in _LMT_WARM:
+        return f"{_LMT_WARM['t']:.2f} s this run"
+    w = [r["warmup_compile_s"] for r in runner.rows.values() if r.get("warmup_compile_s") is not None]
+    return f"{max(w):.2f} s when the rows were computed" if w else "not run"
 
 
 def _json_default(o):

@@ -183,10 +183,10 @@ def _git(*args: str) -> str:
 def git_revision() -> dict:
     rev = _git("rev-parse", "HEAD") or "unknown"
     status_all = _git("status", "--porcelain")
-    status_here = _git("status", "--porcelain", "--", "lmt", "bench")
+    status_here = _git("status", "--porcelain", "--", "lmt", "bench/bench_lmt.py", "bench/_lmt_peers")
     return {"rev": rev, "dirty": bool(status_all),
-            "dirty_lmt_or_bench": bool(status_here),
-            "dirty_files_lmt_or_bench": status_here.splitlines()[:50]}
+            "dirty_benchmark_code": bool(status_here),
+            "dirty_files_benchmark_code": status_here.splitlines()[:50]}
 
 
 def machine_info() -> dict:
@@ -1221,7 +1221,7 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
           f"- command: `{command}`",
           f"- date: {started} (UTC start), git {runner.rev['rev']}"
           f"{' (dirty)' if runner.rev['dirty'] else ''}"
-          f"{'; lmt/ or bench/ dirty' if runner.rev['dirty_lmt_or_bench'] else ''}",
+          f"{'; lmt/ or bench_lmt code differs from it' if runner.rev['dirty_benchmark_code'] else ' (lmt/ and bench_lmt code clean)' if runner.rev['dirty'] else ''}",
           f"- seed {s.seed}; target MLP 9→400→400→5 (ReLU, ReLU, tanh), torch default init after "
           f"manual_seed({s.seed}) (Σ|w| = {runner.data.mlp_checksum:.4f}); inputs U[-1,1]^9; "
           f"train sizes {s.samples} (nested), test {s.n_test} held out",

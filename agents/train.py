@@ -189,7 +189,11 @@ class Trainer:
             group["lr"] = lr
         with torch.no_grad():
             self.gae(batch)
-        data = batch.reshape(-1)
+        # Only what ClipPPOLoss reads once advantages exist: minibatch indexing then copies
+        # 5 entries instead of the whole rollout (next obs, transforms' keys, collector ids).
+        keys = self.loss.tensor_keys
+        data = batch.select("observation", keys.action, keys.sample_log_prob, keys.advantage,
+                            keys.value_target).reshape(-1)
         n = data.shape[0]
         sums: dict[str, float] = {}
         steps = 0

@@ -16,6 +16,14 @@ heading error and U = |(u, v)| the speed, all read from the observation
 (paper eq. 2: the berth in the body frame is (x̃, ỹ), the berth frame's +y axis in
 the body frame is (-sin ψ̃, cos ψ̃)). Over an episode the terms sum to
 Φ(s_T) - Φ(s_0), so they cannot be farmed by circling.
+
+Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
+is already aligned and slow they pull *away* from the berth by up to
+(k_heading + k_speed · U) / ℓ per metre. Keep that below the distance pull
+(env ``c_progress`` + ``k_dist``), or the potential has a barrier: with k_heading 5,
+k_speed 2, ℓ 20 m (run ppo-shape-seed1) the deterministic policy learned to hold an
+aligned pose 20-50 m off the berth and time out. k_heading 1, k_speed 0.5 keep the
+barrier under 0.1 /m against a 0.2 /m pull.
 """
 
 from __future__ import annotations

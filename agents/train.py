@@ -434,10 +434,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit(f"on --resume only {sorted(allowed)} may be overridden, got {item!r}")
         cfg = changed.validate()
     else:
-        cfg = quick_config() if args.quick else TrainConfig()
-        if args.config:
-            cfg = TrainConfig.from_dict({**cfg.to_dict(), **_merge(cfg.to_dict(), json.loads(Path(args.config).read_text()))})
-        cfg = cfg.override(args.overrides).validate()
+        cfg = resolve_config(args.quick, args.config, args.overrides)
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         run_dir = Path(args.out) if args.out else Path("runs") / f"ppo-{stamp}-seed{cfg.seed}"
         if (run_dir / "checkpoints").exists() and ckpt_lib.list_checkpoints(run_dir):
@@ -455,6 +452,20 @@ def main(argv: list[str] | None = None) -> int:
         trainer.close()
     print(json.dumps({"run_dir": str(run_dir), **result}, default=float))
     return 0
+
+
+def resolve_config(quick: bool = False, config_file: str | None = None, overrides: list[str] = ()) -> TrainConfig:
+    """Defaults (or ``--quick``'s), then the JSON file's fields, then ``group.field=value`` overrides."""
+    cfg = quick_config() if quick else TrainConfig()
+    if config_file:
+        try:
+            given = json.loads(Path(config_file).read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"config file {config_file} is not valid JSON: {exc}") from None
+        if not isinstance(given, dict):
+            raise ValueError(f"config file {config_file} must hold a JSON object")
+        cfg = TrainConfig.from_dict(_merge(cfg.to_dict(), given))
+    return cfg.override(list(overrides)).validate()
 
 
 def _merge(base: dict, new: dict) -> dict:

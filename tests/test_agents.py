@@ -4,6 +4,8 @@ import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import json  # noqa: E402
+
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -196,3 +198,15 @@ def test_draw_starts_rule_and_evaluator_outcomes():
     ev.close()
     assert res["episodes"] == 5 and res["lengths"] == [6] * 5 and res["outcomes"] == ["timeout"] * 5
     assert res["timeout_rate"] == 1.0 and res["success_rate"] == 0.0
+
+
+def test_config_file_then_overrides(tmp_path):
+    from agents.train import resolve_config
+
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps({"optim": {"lr": 1e-4}, "env": {"num_envs": 16}, "seed": 3}))
+    c = resolve_config(False, str(f), ["seed=4"])
+    assert c.optim.lr == 1e-4 and c.env.num_envs == 16 and c.seed == 4 and c.optim.epochs == TrainConfig().optim.epochs
+    f.write_text(json.dumps({"optim": {"lr_typo": 1}}))
+    with pytest.raises(ValueError, match="lr_typo"):
+        resolve_config(False, str(f))

@@ -65,7 +65,7 @@ def _bench_env(args: argparse.Namespace) -> int:
 def _bench_lmt(args: argparse.Namespace) -> int:
     from bench import bench_lmt
 
-    return bench_lmt.main(args.rest)
+    return bench_lmt.main(args.rest, prog="dockbench bench-lmt")
 
 
 def main(argv: list[str] | None = None) -> int:

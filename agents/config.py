@@ -23,23 +23,28 @@ class EnvConfig:
     """Which environment and how many vessels step together in the batched env."""
 
     env_id: str = "AsvDocking-v0"
-    num_envs: int = 32  # vessels in one MuJoCo model (AsvDockingVectorEnv)
+    num_envs: int = 64  # vessels in one MuJoCo model (AsvDockingVectorEnv)
     kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
-    task: dict = field(default_factory=dict)  # DockingTask overrides (reward weights), passed as task=DockingTask(**task)
-    shaping: dict = field(default_factory=dict)  # agents.shaping.ShapingParams fields; {} = no shaping
+    # DockingTask overrides (reward weights only; tolerances untouched), passed as task=DockingTask(**task).
+    # c_proximity 0.05 -> 0.01: the env's per-step quay-proximity penalty (~0.03/step running
+    # along the quay 20 m from the berth) outweighed the progress reward of a slow final approach.
+    task: dict = field(default_factory=lambda: {"c_proximity": 0.01})
+    # agents.shaping.ShapingParams fields ({} = none): aligned, slow approach to a point 1.5 m off the berth.
+    shaping: dict = field(default_factory=lambda: {"offset": 1.5, "k_dist": 0.1, "k_heading": 1.0,
+                                                   "k_speed": 0.5, "length": 20.0})
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.
-    curriculum_frames: int = 0
-    curriculum_start_distance: float = 100.0
+    curriculum_frames: int = 2_000_000
+    curriculum_start_distance: float = 80.0
 
 
 @dataclass
 class CollectorConfig:
-    frames_per_batch: int = 4096  # = num_envs x steps per vessel per batch
+    frames_per_batch: int = 8192  # = num_envs x steps per vessel per batch (64 x 128)
     total_frames: int = 6_000_000
     threads: int = 1  # torch threads while collecting (env + policy inference)
 
@@ -68,7 +73,9 @@ class LossConfig:
     critic_coeff: float = 0.5
     loss_critic_type: str = "l2"
     normalize_advantage: bool = True
-    init_log_std: float = -0.5  # state-independent log std of the Gaussian before the tanh
+    # State-independent log std of the Gaussian before the tanh. -1 (σ 0.37), not -0.5: with σ 0.6 the
+    # stochastic policy docked in training while tanh(μ) did not (it relied on the noise).
+    init_log_std: float = -1.0
     hidden: int = 400  # actor 9 -> hidden -> hidden -> 5 and critic 9 -> hidden -> hidden -> 1 (paper §II-B)
 
 

@@ -7,7 +7,8 @@ chosen thread settings (``collector.threads`` / ``optim.threads``) and
 variants, then SB3 PPO (observation normalisation by VecNormalize; its policy is
 a clipped, not tanh-squashed, Gaussian: SB3's ``squash_output`` needs gSDE).
 Success after equal frames: both deterministic policies on the same fixed
-starts.
+starts. SB3 gets the same env and reward (incl. the config's DockingTask overrides) but
+not the TorchRL-side shaping transform nor the curriculum (speed, not learning, is compared).
 
     python -m bench.bench_ppo [--quick] [--frames N] [--eval-episodes N] [--seed S]
 
@@ -143,10 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     frames = args.frames or (16384 if args.quick else 163840)
     ev_n = 8 if args.quick else args.eval_episodes
-    variants = [("TorchRL (chosen: collect 1 thread, learn 2 threads)", []),
+    variants = [("TorchRL (defaults: 64 vessels x 128 steps, collect 1 thread, learn 2 threads)", []),
                 ("TorchRL, learn 1 thread", ["optim.threads=1"]),
                 ("TorchRL, learn 2 threads + bf16 autocast", ["optim.autocast_bf16=true"]),
-                ("TorchRL, 64 vessels x 64 steps", ["env.num_envs=64"])]
+                ("TorchRL, 32 vessels x 128 steps", ["env.num_envs=32", "collector.frames_per_batch=4096"])]
     if args.quick:
         variants = variants[:1]
     results = []

@@ -35,6 +35,10 @@ class EnvConfig:
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
+    # Upper bounds on ObservationNorm scales by feature name (envs.episodes.OBS_NAMES), e.g.
+    # {"x_tilde": 30, "y_tilde": 30, "d_o": 15}: rollout stds of ~230 m leave 1 m near the berth
+    # (0.7 m quay clearance) at 0.004 normalised units; capping trades range for resolution.
+    obs_scale_max: dict = field(default_factory=dict)
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.

@@ -116,6 +116,12 @@ class Trainer:
                                      cat_dim=1)
             with torch.no_grad():
                 self.obs_norm.scale.clamp_(min=cfg.env.obs_std_floor)
+                from envs.episodes import OBS_NAMES
+                for name, cap in cfg.env.obs_scale_max.items():
+                    if name not in OBS_NAMES:
+                        raise ValueError(f"env.obs_scale_max: unknown feature {name!r}; allowed: {list(OBS_NAMES)}")
+                    i = OBS_NAMES.index(name)
+                    self.obs_norm.scale[i] = min(float(self.obs_norm.scale[i]), float(cap))
         else:
             self.obs_norm.loc = resume_payload["obs_loc"].clone()
             self.obs_norm.scale = resume_payload["obs_scale"].clone()

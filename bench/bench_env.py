@@ -67,12 +67,10 @@ def bench_mj_step(seconds: float) -> dict:
     return out
 
 
-def bench_single(seconds: float, seed: int) -> float:
-    from envs.docking import AsvDockingEnv
-
-    env = AsvDockingEnv()
+def _env_rate(env, seconds: float, seed: int) -> float:
+    """Env steps per CPU-second of a gymnasium env under uniform random actions (reset when done)."""
     env.reset(seed=seed)
-    actions = np.random.default_rng(seed).uniform(-1, 1, (1000, 5)).astype(np.float32)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (1000,) + env.action_space.shape).astype(np.float32)
     state = {"k": 0}
 
     def run():
@@ -86,6 +84,12 @@ def bench_single(seconds: float, seed: int) -> float:
     rate = _rate(run, seconds)
     env.close()
     return rate
+
+
+def bench_single(seconds: float, seed: int) -> float:
+    from envs.docking import AsvDockingEnv
+
+    return _env_rate(AsvDockingEnv(), seconds, seed)
 
 
 def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32) -> float:
@@ -140,21 +144,7 @@ def bench_half_cheetah(seconds: float, seed: int) -> float | None:
     except Exception as err:  # a missing optional dependency must not kill the table
         print(f"HalfCheetah-v5 unavailable: {err}", file=sys.stderr)
         return None
-    env.reset(seed=seed)
-    actions = np.random.default_rng(seed).uniform(-1, 1, (1000, 6)).astype(np.float32)
-    state = {"k": 0}
-
-    def run():
-        for _ in range(100):
-            k = state["k"] = (state["k"] + 1) % 1000
-            _, _, term, trunc, _ = env.step(actions[k])
-            if term or trunc:
-                env.reset()
-        return 100
-
-    rate = _rate(run, seconds)
-    env.close()
-    return rate
+    return _env_rate(env, seconds, seed)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,244 @@
+"""Fixed start sets: the 1000 random starts every user scores on (paper §IV: "1000 episodes
+with random starting points").
+
+Rule: start k of the set for ``env_id`` with seed ``s`` is exactly the start that
+``gymnasium.make(env_id).reset(seed=s + k)`` draws, i.e. the env's own sampler
+(``agents.evaluate.draw_starts``; the batched env seeds vessel i with ``s + i``). The
+states are stored anyway, so nobody has to redraw them, and a change of the env's
+sampler shows up as a mismatch against the file (``dockbench starts --check``, tests).
+
+File ``results/starts/<env_id>.json`` (format ``dockbench-starts/1``)::
+
+    format, env_id, env_version, n, seed, rule,
+    docking_config     the env's resolved DockingConfig (dataclasses.asdict, task nested)
+    columns, units     ["x", "y", "psi", "u", "v", "r"], ["m", "m", "rad", "m/s", "m/s", "rad/s"]
+    starts             n rows [x, y, psi, u, v, r] (world pose, body-frame velocity)
+    starts_sha256      SHA-256 of the float64 little-endian bytes of ``starts`` (n, 6)
+    provenance         command, git revision, date, versions (bench._results.provenance)
+
+Seeds: the published sets use ``EVAL_SEED`` = 1 000 000 (starts use seeds
+1 000 000 … 1 000 999). Training (``agents``: seed + i for vessel i, small seeds),
+agents' own evaluation (100 000 …) and distillation (``bench.distill``: 5 000 000 and
+up) use other seeds, so nothing is tuned on the published starts.
+
+CLI (``dockbench starts``): ``[--env ID ...] [--n 1000] [--seed 1000000] [--out-dir DIR] [--check]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "dockbench-starts/1"
+EVAL_SEED = 1_000_000
+N_STARTS = 1000
+COLUMNS = ("x", "y", "psi", "u", "v", "r")
+UNITS = ("m", "m", "rad", "m/s", "m/s", "rad/s")
+RULE = "start k = gymnasium.make(env_id).reset(seed=seed + k)"
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_DIR = ROOT / "results" / "starts"
+
+
+def _jsonable(obj):
+    """DockingConfig as plain JSON (floats stay exact: json writes repr)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def docking_config(env_id: str) -> dict:
+    """The resolved DockingConfig of a registered id, as JSON (what the file records)."""
+    import envs
+    from envs.episodes import DockingConfig
+
+    if env_id not in envs.VARIANTS:
+        raise ValueError(f"unknown env id {env_id!r}; known: {sorted(envs.VARIANTS)}")
+    return _jsonable(DockingConfig.from_kwargs(**envs.VARIANTS[env_id]))
+
+
+def env_version(env_id: str) -> int:
+    tail = env_id.rsplit("-v", 1)
+    if len(tail) != 2 or not tail[1].isdigit():
+        raise ValueError(f"env id {env_id!r} has no -v<N> version suffix")
+    return int(tail[1])
+
+
+def sha256(starts: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(starts, dtype="<f8").tobytes()).hexdigest()
+
+
+def draw(env_id: str, n: int, seed: int) -> np.ndarray:
+    """(n, 6) starts drawn by the env's own sampler: row k = single env ``reset(seed=seed + k)``."""
+    from agents.evaluate import draw_starts
+
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    docking_config(env_id)  # validates the id
+    return draw_starts(env_id, int(n), int(seed))
+
+
+@dataclasses.dataclass(frozen=True)
+class StartSet:
+    """A validated start set: ``starts`` (n, 6) float64 [x, y, ψ, u, v, r] and where they came from."""
+
+    env_id: str
+    seed: int
+    starts: np.ndarray
+    docking_config: dict
+    sha256: str
+    path: str | None = None
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @property
+    def env_kwargs(self) -> dict:
+        """DockingConfig keyword arguments that rebuild the env this set was drawn in."""
+        from envs.task import DockingTask
+
+        kw = {k: v for k, v in self.docking_config.items() if k != "task"}
+        kw["task"] = DockingTask(**self.docking_config["task"])
+        return kw
+
+
+def generate(env_id: str, n: int = N_STARTS, seed: int = EVAL_SEED, command: list[str] | None = None) -> dict:
+    """The file content for ``env_id`` (see the module docstring)."""
+    from bench._results import provenance
+
+    starts = draw(env_id, n, seed)
+    return {
+        "format": FORMAT, "env_id": env_id, "env_version": env_version(env_id), "n": int(n), "seed": int(seed),
+        "rule": RULE, "docking_config": docking_config(env_id), "columns": list(COLUMNS), "units": list(UNITS),
+        "starts": starts.tolist(), "starts_sha256": sha256(starts), "provenance": provenance(command),
+    }
+
+
+def dumps(obj: dict) -> str:
+    """JSON with one start per line (diffable; floats exact, json writes repr)."""
+    head = {k: v for k, v in obj.items() if k != "starts"}
+    text = json.dumps(head, indent=2)[:-2]
+    rows = ",\n".join("    " + json.dumps(row) for row in obj["starts"])
+    return text + ',\n  "starts": [\n' + rows + "\n  ]\n}\n"
+
+
+def write(path: str | Path, obj: dict) -> None:
+    """Write a start-set file atomically (bench._results.write_atomic)."""
+    from bench._results import write_atomic
+
+    write_atomic(path, dumps(obj))
+
+
+def default_path(env_id: str, out_dir: str | Path | None = None) -> Path:
+    return Path(out_dir or DEFAULT_DIR) / f"{env_id}.json"
+
+
+def load(path_or_env_id: str | Path, *, check_config: bool = True) -> StartSet:
+    """Read and validate a start-set file (a path, or an env id for the published set).
+
+    Checks the format tag, shape (n, 6), finiteness, the SHA-256, |ψ| ≤ π, the seed, and
+    (``check_config``) that the recorded DockingConfig equals the id's current one: a set
+    drawn in another env configuration would score a different task. Raises ValueError.
+    """
+    p = Path(path_or_env_id)
+    if not p.suffix and not p.exists():
+        p = default_path(str(path_or_env_id))
+    if not p.is_file():
+        raise ValueError(f"no start-set file at {p} (generate it with `dockbench starts --env ...`)")
+    try:
+        obj = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{p} is not a readable JSON start set ({exc})") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise ValueError(f"{p}: not a start-set file (format {FORMAT!r} expected, got "
+                         f"{obj.get('format') if isinstance(obj, dict) else type(obj).__name__!r})")
+    missing = [k for k in ("env_id", "env_version", "n", "seed", "docking_config", "starts", "starts_sha256")
+               if k not in obj]
+    if missing:
+        raise ValueError(f"{p}: missing fields {missing}")
+    env_id = obj["env_id"]
+    if env_version(env_id) != obj["env_version"]:
+        raise ValueError(f"{p}: env_version {obj['env_version']} does not match the id {env_id!r}")
+    seed = obj["seed"]
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"{p}: seed must be an integer >= 0, got {seed!r}")
+    try:
+        starts = np.asarray(obj["starts"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{p}: starts must be a list of [x, y, psi, u, v, r] rows of numbers") from None
+    if starts.ndim != 2 or starts.shape[1] != 6 or starts.shape[0] != obj["n"] or starts.shape[0] < 1:
+        raise ValueError(f"{p}: starts must have shape (n={obj['n']}, 6), got {starts.shape}")
+    if not np.all(np.isfinite(starts)):
+        raise ValueError(f"{p}: starts must be finite")
+    if np.any(np.abs(starts[:, 2]) > math.pi + 1e-12):
+        raise ValueError(f"{p}: start headings psi must lie in [-pi, pi]")
+    digest = sha256(starts)
+    if digest != obj["starts_sha256"]:
+        raise ValueError(f"{p}: starts do not match their recorded SHA-256 (file edited or truncated)")
+    if check_config:
+        current = docking_config(env_id)
+        if obj["docking_config"] != current:
+            diff = sorted(k for k in set(current) | set(obj["docking_config"])
+                          if current.get(k) != obj["docking_config"].get(k))
+            raise ValueError(f"{p}: drawn with another DockingConfig than {env_id!r} has now (fields {diff}); "
+                             "regenerate with `dockbench starts --env " + env_id + "`")
+    return StartSet(env_id, seed, starts, obj["docking_config"], digest, str(p))
+
+
+def check(path_or_env_id: str | Path, indices=None) -> list[int]:
+    """Redraw the set (or only ``indices``) from its seed; return the indices whose state differs."""
+    s = load(path_or_env_id)
+    idx = np.arange(len(s)) if indices is None else np.asarray(sorted(set(int(i) for i in indices)))
+    bad: list[int] = []
+    # Contiguous runs of indices: start k only depends on seed + k.
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)
+    for run in runs:
+        if run.size == 0:
+            continue
+        again = draw(s.env_id, len(run), s.seed + int(run[0]))
+        bad.extend(int(k) for k, row in zip(run, again) if not np.array_equal(row, s.starts[k]))
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    import envs
+    p = argparse.ArgumentParser(prog="dockbench starts", description="Generate (or --check) the fixed start sets.")
+    p.add_argument("--env", action="append", default=None, help=f"env id (repeatable; default: all of "
+                   f"{sorted(envs.VARIANTS)})")
+    p.add_argument("--n", type=int, default=N_STARTS)
+    p.add_argument("--seed", type=int, default=EVAL_SEED)
+    p.add_argument("--out-dir", default=str(DEFAULT_DIR))
+    p.add_argument("--check", action="store_true", help="redraw the stored sets and compare (exit 1 on a mismatch)")
+    args = p.parse_args(argv)
+    ids = args.env or sorted(envs.VARIANTS)
+    status = 0
+    for env_id in ids:
+        path = default_path(env_id, args.out_dir)
+        if args.check:
+            bad = check(path)
+            print(f"{path}: {'OK' if not bad else f'{len(bad)} starts differ, e.g. {bad[:5]}'}")
+            status |= int(bool(bad))
+            continue
+        cmd = ["dockbench", "starts", "--env", env_id, "--n", str(args.n), "--seed", str(args.seed)]
+        if Path(args.out_dir).resolve() != DEFAULT_DIR.resolve():
+            cmd += ["--out-dir", args.out_dir]
+        write(path, generate(env_id, args.n, args.seed, command=cmd))
+        load(path)
+        print(f"wrote {path} ({args.n} starts, seed {args.seed})")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -266,6 +266,8 @@ class Trainer:
                    "episodes": res["episodes"], "wall_s": res["wall_s"]}
         self.history.append(summary)
         self.export_policy(self.run_dir / "policy.pt", summary)
+        # Every evaluated policy is kept (~0.7 MB each): the best by another criterion can be shipped later.
+        self.export_policy(self.run_dir / "policies" / f"policy_{self.frames:012d}.pt", summary)
         score = summary["success"] - summary["crash"]
         if score >= self.best_score:
             self.best_score = score

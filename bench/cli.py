@@ -4,6 +4,9 @@ Subcommands (more arrive with the agents and bench issues):
 
 * ``demo``       one docking episode with the scripted controller: outcome + map PNG
 * ``train``      train the TorchRL PPO docking agent (``agents/train.py``; ``--help`` there)
+* ``starts``     the fixed 1000-start sets under ``results/starts/`` (``bench/starts.py``)
+* ``evaluate``   run a controller (policy, tree, tree beside policy) from a start set; Table I scores
+* ``distill``    iterative distillation of the policy into a linear model tree (``bench/distill.py``)
 * ``bench-env``  environment speed benchmark (``bench/bench_env.py``)
 * ``bench-lmt``  linear model tree against its peers (``bench/bench_lmt.py``)
 """
@@ -80,6 +83,10 @@ def main(argv: list[str] | None = None) -> int:
                        add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=_train)
+    for name, text in (("starts", "the fixed start sets (dockbench starts --help)"),
+                       ("evaluate", "run a controller from a start set and score it (dockbench evaluate --help)"),
+                       ("distill", "distil the policy into a linear model tree (dockbench distill --help)")):
+        sub.add_parser(name, help=text)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
     p.set_defaults(func=_bench_env)
@@ -93,7 +100,16 @@ def main(argv: list[str] | None = None) -> int:
     return int(args.func(args) or 0)
 
 
-_FORWARDED = {"train": _train, "bench-lmt": _bench_lmt}
+def _forward(module: str):
+    def run(args: argparse.Namespace) -> int:
+        import importlib
+
+        return importlib.import_module(module).main(args.rest)
+    return run
+
+
+_FORWARDED = {"train": _train, "bench-lmt": _bench_lmt, "starts": _forward("bench.starts"),
+              "evaluate": _forward("bench.evaluate"), "distill": _forward("bench.distill")}
 
 
 if __name__ == "__main__":

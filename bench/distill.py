@@ -485,6 +485,34 @@ class Distiller:
         return self.metrics
 
 
+def fit_on(run_dir: str | Path, round_: int | None = None, tree: dict | None = None, *, seed: int | None = None,
+           max_samples: int | None = None, target: str | None = None):
+    """Refit a tree on the data a run collected up to ``round_`` (default: its last), with other settings.
+
+    For matrices that share one data collection across tree settings: ``tree`` overrides
+    the run's LinearModelTree kwargs, ``seed`` the jitter seed, ``max_samples`` the cap.
+    Returns (tree, fit info) as ``Distiller.fit`` does.
+    """
+    run_dir = Path(run_dir)
+    saved = json.loads((run_dir / "config.json").read_text())["config"]
+    cfg = DistillConfig.from_dict(saved)
+    changes = {}
+    if tree is not None:
+        changes["tree"] = {**cfg.tree, **tree}
+    for name, value in (("seed", seed), ("max_samples", max_samples), ("target", target)):
+        if value is not None:
+            changes[name] = value
+    cfg = dataclasses.replace(cfg, **changes)
+    cfg.__post_init__()
+    d = Distiller.__new__(Distiller)  # read-only view of the run: no config written
+    d.cfg, d.out, d.metrics = cfg, run_dir, []
+    d.metrics = Distiller._load_metrics(d)
+    r = len(d.metrics) - 1 if round_ is None else int(round_)
+    if not 0 <= r < len(d.metrics):
+        raise ValueError(f"{run_dir} has rounds 0..{len(d.metrics) - 1}, got round {round_!r}")
+    return d.fit(r)
+
+
 def distill(cfg: DistillConfig, teacher, out_dir: str | Path, *, resume: bool = False,
             teacher_info: dict | None = None, log=print, workers: int = 1):
     """Run (or resume) a distillation; returns (final tree, per-round metrics)."""

@@ -231,8 +231,12 @@ def run(env_id: str, starts, drive: Controller, beside: Controller | None = None
     ``env_kwargs``: DockingConfig keyword arguments (default: the id's registered ones;
     a ``StartSet``'s ``env_kwargs`` rebuild the env it was drawn in). ``workers`` > 1
     splits the starts into contiguous parts run in that many processes (this one and
-    ``workers - 1`` spawned ones, kept for later calls; controllers must pickle); the
-    result is the same as with one worker, episode for episode.
+    ``workers - 1`` spawned ones, kept for later calls; controllers must pickle; a script
+    that uses them needs the ``if __name__ == "__main__":`` guard of spawned processes).
+    The result is the same as with one worker, episode for episode, for controllers whose
+    rows do not depend on the batch (trees, the scripted baseline); a torch policy's float32
+    matmul may round a row differently at another batch size, so its episodes are
+    bit-reproducible for a given (batch, workers) and equal to rounding otherwise.
     """
     starts = np.asarray(getattr(starts, "starts", starts), dtype=np.float64)
     if int(workers) != workers or workers < 1:
@@ -498,12 +502,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.tree is None:
         ro = run(env_id, starts, policy, batch=args.batch, env_kwargs=sset.env_kwargs, drive_name="policy",
                  meta=meta, workers=args.workers)
-        result = {"provenance": provenance(cmd), **meta, "policy_outcomes": scores_lib.outcome_rates(ro),
-                  "timing": {k: ro.meta[k] for k in ("wall_s", "cpu_s", "build_s", "run_s", "drive_s")}}
-        from bench._results import write_json
+        rates = scores_lib.outcome_rates(ro)
+        prov = provenance(cmd, **meta)
+        result = {"provenance": prov, "env_id": env_id, "episodes": len(starts), "policy": rates,
+                  "timing_s": {"policy_run": ro.meta["wall_s"]}}
+        from bench._results import markdown_table, write_atomic, write_json
 
         write_json(out / "scores.json", result)
-        print(json.dumps(result["policy_outcomes"], indent=2))
+        md = (f"# {env_id}: policy on {len(starts)} starts\n\n"
+              + markdown_table(["docked", "crashed", "timeout", "mean steps"],
+                               [[f"{100 * rates[o + '_rate']:.1f} %" for o in scores_lib.OUTCOMES]
+                                + [f"{rates['mean_steps']:.0f}"]])
+              + f"\n\nRegenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).\n")
+        write_atomic(out / "scores.md", md)
+        print(md)
         if args.save_rollouts:
             ro.save(out / "rollouts_policy.npz")
         return 0

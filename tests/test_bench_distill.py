@@ -86,6 +86,12 @@ def test_rounds_follow_the_paper_rule_and_resume_after_a_kill(policy, tmp_path, 
     X2, A2, S2 = d.load_data(2)
     np.testing.assert_allclose(A2, policy(X2), rtol=0, atol=1e-6)
     assert tree.get_n_leaves() == metrics[-1]["n_leaves"]
+    again, info = dl.fit_on(tmp_path / "a")  # refit on the run's data: the same tree
+    np.testing.assert_array_equal(again.predict(X2), tree.predict(X2))
+    small, info = dl.fit_on(tmp_path / "a", 1, {"max_leaves": 2}, max_samples=150)
+    assert small.get_n_leaves() <= 2 and info["n_fit"] == 150 and info["n_collected_total"] == metrics[1]["n_fit"]
+    with pytest.raises(ValueError, match="rounds 0..2"):
+        dl.fit_on(tmp_path / "a", 5)
 
     # A run killed in round 2 (after writing its data, before listing the round) resumes there only.
     original = dl.Distiller.run_round

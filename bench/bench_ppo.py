@@ -151,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         variants = variants[:1]
     results = []
+    # Untimed warm-up: numba kernels of the env, MuJoCo model compilation and torch's first
+    # kernels otherwise land in whichever configuration runs first.
+    torchrl_run(2 * 8192, ["logging.eval_episodes=2"], 2, args.seed)
     for name, ov in variants:
         r = torchrl_run(frames, ov, ev_n, args.seed)
         results.append({"name": name, "overrides": ov, **r})
@@ -171,7 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     stem = "bench_ppo_quick" if args.quick else "bench_ppo"
     write_json(out / f"{stem}.json", {**prov, "results": results})
     md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n{table}\n\n"
-          f"Each configuration trains {frames} frames from scratch (first batch excluded from timing); "
+          f"Each configuration trains {frames} frames from scratch after an untimed warm-up run "
+          f"(first batch excluded from timing); configurations run one after another, so load from "
+          f"other processes on the 2 shared cores differs between rows; "
           f"success = deterministic policy on {ev_n} fixed starts after those frames.\n"
           f"Load average at the end (other helpers share the 2 cores): {os.getloadavg()[0]:.1f}.\n\n"
           f"Command: `{prov['command']}`  \nSeed: {args.seed}  \nGit revision: {prov['git_revision']}  \n"

@@ -133,7 +133,8 @@ class DistillConfig:
         if not (math.isfinite(self.random_velocity_fraction) and 0 <= self.random_velocity_fraction <= 2):
             raise ValueError(f"random_velocity_fraction must lie in [0, 2], got {self.random_velocity_fraction!r}")
         if not isinstance(self.env_kwargs, dict) or "task" in self.env_kwargs:
-            raise ValueError(f"env_kwargs must be a dict of DockingConfig fields other than task, got {self.env_kwargs!r}")
+            raise ValueError(f"env_kwargs must be a dict of DockingConfig fields other than task, "
+                             f"got {self.env_kwargs!r}")
         from envs.episodes import DockingConfig
 
         DockingConfig.from_kwargs(**{**envs.VARIANTS[self.env_id], **self.env_kwargs})  # validates
@@ -460,7 +461,8 @@ class Distiller:
         check = {}
         if cfg.check_starts:
             starts = draw_starts(cfg, "check", cfg.check_starts)
-            ro = ev.run(cfg.env_id, starts, ctl, batch=cfg.batch, drive_name="tree", env_kwargs=cfg.env(), workers=self.workers)
+            ro = ev.run(cfg.env_id, starts, ctl, batch=cfg.batch, drive_name="tree", env_kwargs=cfg.env(),
+                        workers=self.workers)
             check = scores_lib.outcome_rates(ro)
         lo, hi = tree.get_depth_range()
         m = {"round": r, "n_new": int(len(X)), **fit, "n_leaves": int(tree.get_n_leaves()), "depth_min": lo,

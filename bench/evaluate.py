@@ -404,7 +404,8 @@ def _run_serial(env_id: str, starts: np.ndarray, drive: Controller, beside: Cont
     flat = lambda rec, w: np.stack(rec).reshape(-1, w)[order] if w else np.stack(rec).ravel()[order]
     info_meta = {
         "format": FORMAT, "env_id": env_id, "env_kwargs": _kwargs_json(kwargs), "drive": drive_name,
-        "beside": (beside_name or "beside") if beside is not None else None, "batch": b, "hulls_per_model": hulls_per_model,
+        "beside": (beside_name or "beside") if beside is not None else None, "batch": b,
+        "hulls_per_model": hulls_per_model,
         "episodes": n_ep, "vessel_steps": int(len(ep)), "recorded_steps": int(offsets[-1]),
         "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "build_s": t_built - t0,
         "run_s": wall_run, "drive_s": t_drive, "beside_s": t_beside, **(meta or {}),

@@ -131,7 +131,8 @@ def test_batching_and_beside_do_not_change_episodes(fixed, policy, tmp_path):
     d = ev.Rollouts.load(tmp_path / "r.npz")
     for k in ("starts", "offsets", "outcome", "obs", "pose", "actions", "beside", "final_pose"):
         np.testing.assert_array_equal(getattr(c, k), getattr(d, k), err_msg=k)
-    assert d.meta["drive"] == "policy" and d.meta["beside"] == "tree" and d.meta["env_kwargs"]["max_episode_steps"] == 50
+    assert d.meta["drive"] == "policy" and d.meta["beside"] == "tree"
+    assert d.meta["env_kwargs"]["max_episode_steps"] == 50
     assert np.array_equal(d.step_index[d.rows(1)], np.arange(d.steps[1]))
 
 

@@ -1,0 +1,532 @@
+"""The benchmark matrix: tree settings × data rounds × seeds (× env ids), scored as in Table I.
+
+Axes: ``max_leaves`` × ``max_depth`` × ``min_samples_leaf`` × ``rounds`` × ``seeds`` ×
+``rules`` × ``envs``. Work is shared where the result does not depend on the axis:
+
+* one distillation data collection (``bench.distill.Distiller``, resumable per round,
+  ``rounds = max(rounds axis)``, collection tree from the base config, default 681
+  leaves) per (env, seed, rule) under ``data/<env>_s<seed>_<rule>/``; each cell refits
+  on the data of rounds 0 … r with ``bench.distill.fit_on`` and its own tree settings;
+* one policy run from the fixed starts per env (``policy_<env>.npz``): Table I on the
+  policy's trajectories is the cell's tree relabelled beside it (``evaluate.relabel``,
+  no simulation);
+* one tree-driven run per cell, the policy beside it: the tree's outcome rates, the
+  crash gap to the policy, fidelity on the tree's own trajectories.
+
+Each cell records fidelity (per-output MAE in kN / deg and % of range, steps < cut),
+outcome rates and gaps, fit time, leaf count and depth range, latency (median
+``predict_explain_one`` per state, and ``predict_explain`` on 4096 states ÷ 4096), git
+revision, seed. ``cells.csv`` holds one row per finished cell and is rewritten
+atomically after every cell (a cell is in the file complete or not at all); only the
+main process writes it. A rerun of the same matrix skips the cells already in it, so a
+killed matrix resumes where it stopped; cells in flight at the kill are recomputed, none
+is recorded twice. The fixed part of the spec (teacher, starts, distillation config) must
+match on resume; axes may grow.
+
+Backends: local spawn processes (``--workers``, default 2 = this machine's cores;
+1 runs in this process) or ``--backend ray --address ADDR`` (needs the ``ray`` package).
+
+CLI (``dockbench matrix``): ``--name N --policy P|scripted --leaves 32,64 --depth
+none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--rules
+failed,all] [--n 1000] [--cut 800] [--set key=value ...]`` (``--set`` keys are
+``DistillConfig`` fields, ``tree.<arg>`` for the collection tree; ``env_kwargs`` also
+apply to the evaluation env). Output: ``results/matrix/<name>/{cells.csv, summary.md,
+spec.json, *.png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench import evaluate as ev
+from bench import scores as scores_lib
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_DIR = ROOT / "results" / "matrix"
+AXES = ("envs", "seeds", "rules", "rounds", "max_leaves", "max_depth", "min_samples_leaf")
+LATENCY_BATCH = 4096
+
+
+@dataclasses.dataclass
+class MatrixSpec:
+    """What defines a matrix (saved as ``spec.json``)."""
+
+    name: str
+    policy: str = "scripted"
+    envs: list = dataclasses.field(default_factory=lambda: ["AsvDocking-v0"])
+    seeds: list = dataclasses.field(default_factory=lambda: [0])
+    rules: list = dataclasses.field(default_factory=lambda: ["failed"])
+    rounds: list = dataclasses.field(default_factory=lambda: [0])
+    max_leaves: list = dataclasses.field(default_factory=lambda: [681])
+    max_depth: list = dataclasses.field(default_factory=lambda: [None])
+    min_samples_leaf: list = dataclasses.field(default_factory=lambda: [50])
+    n: int = 1000  # fixed starts used (the first n of the published set)
+    cut: int = 800
+    batch: int = 256
+    distill: list = dataclasses.field(default_factory=list)  # DistillConfig overrides, key=value
+
+    def __post_init__(self) -> None:
+        import envs
+
+        if not self.name or "/" in self.name or self.name.startswith("."):
+            raise ValueError(f"name must be a plain directory name, got {self.name!r}")
+        for axis in AXES:
+            v = getattr(self, axis)
+            if not isinstance(v, list) or not v:
+                raise ValueError(f"{axis} must be a non-empty list, got {v!r}")
+            if len(set(map(json.dumps, v))) != len(v):
+                raise ValueError(f"{axis} has duplicate values: {v!r}")
+        bad = [e for e in self.envs if e not in envs.VARIANTS]
+        if bad:
+            raise ValueError(f"unknown env ids {bad}; known: {sorted(envs.VARIANTS)}")
+        bad = [r for r in self.rules if r not in ("failed", "all")]
+        if bad:
+            raise ValueError(f"rules must be 'failed' or 'all', got {bad}")
+        ints = {"seeds": (0, 4000), "rounds": (0, 100), "max_leaves": (1, 1_000_000),
+                "min_samples_leaf": (1, 10_000_000)}
+        for axis, (lo, hi) in ints.items():
+            for v in getattr(self, axis):
+                if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+                    raise ValueError(f"{axis} values must be integers in [{lo}, {hi}], got {v!r}")
+        for v in self.max_depth:
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 1000):
+                raise ValueError(f"max_depth values must be None or integers in [0, 1000], got {v!r}")
+        for name, lo, hi in (("n", 1, 100_000), ("cut", 1, 100_000), ("batch", 1, 4096)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        for env_id in self.envs:  # validates the overrides early
+            self.distill_config(env_id, self.seeds[0], self.rules[0])
+
+    def distill_config(self, env_id: str, seed: int, rule: str):
+        from bench.distill import DistillConfig
+
+        base = DistillConfig().override(list(self.distill))
+        return dataclasses.replace(base, env_id=env_id, seed=int(seed), rule=rule, rounds=max(self.rounds))
+
+    def fixed(self) -> dict:
+        """The part that must not change on resume."""
+        d = dataclasses.asdict(self)
+        return {k: v for k, v in d.items() if k not in AXES}
+
+    def cells(self) -> list[dict]:
+        out = []
+        for env_id, seed, rule, r, leaves, depth, msl in itertools.product(*(getattr(self, a) for a in AXES)):
+            c = {"env_id": env_id, "seed": seed, "rule": rule, "rounds": r, "max_leaves": leaves,
+                 "max_depth": depth, "min_samples_leaf": msl}
+            c["cell"] = cell_id(c)
+            out.append(c)
+        return out
+
+    def out_dir(self, root: Path | None = None) -> Path:
+        return Path(root or DEFAULT_DIR) / self.name
+
+
+def cell_id(c: dict) -> str:
+    depth = "none" if c["max_depth"] in (None, "none", "") else int(c["max_depth"])
+    return (f"{c['env_id']}|s{int(c['seed'])}|{c['rule']}|r{int(c['rounds'])}|L{int(c['max_leaves'])}|D{depth}"
+            f"|m{int(c['min_samples_leaf'])}")
+
+
+def data_dir(out: Path, env_id: str, seed: int, rule: str) -> Path:
+    return out / "data" / f"{env_id}_s{int(seed)}_{rule}"
+
+
+# ----------------------------------------------------------------------------- shared work
+def eval_setting(spec: MatrixSpec, env_id: str):
+    """(starts (n, 6), env kwargs, start-set info): the published starts, the spec's env overrides on top."""
+    from bench import starts as starts_lib
+
+    sset = starts_lib.load(env_id)
+    if spec.n > len(sset):
+        raise ValueError(f"n must be at most the {len(sset)} starts of {sset.path}, got {spec.n}")
+    cfg = spec.distill_config(env_id, spec.seeds[0], spec.rules[0])
+    kw = {**sset.env_kwargs, **cfg.env_kwargs}
+    return sset.starts[: spec.n], kw, {"starts_path": sset.path, "starts_seed": sset.seed,
+                                        "starts_sha256": sset.sha256}
+
+
+_TEACHERS: dict = {}
+
+
+def teacher(spec_policy: str, env_id: str):
+    """The teacher, loaded once per process."""
+    key = (spec_policy, env_id)
+    if key not in _TEACHERS:
+        _TEACHERS[key] = ev.load_teacher(spec_policy, env_id)
+    return _TEACHERS[key]
+
+
+def prepare(spec: MatrixSpec, out: Path, log=print) -> None:
+    """Data collections and policy runs the cells share (each resumable / cached)."""
+    from bench.distill import Distiller
+
+    for env_id in spec.envs:
+        pol, info = teacher(spec.policy, env_id)
+        p = out / f"policy_{env_id}.npz"
+        if not p.exists():
+            starts, kw, sinfo = eval_setting(spec, env_id)
+            t0 = time.perf_counter()
+            ro = ev.run(env_id, starts, pol, batch=spec.batch, env_kwargs=kw, drive_name="policy", meta=sinfo)
+            ro.save(p)
+            log(f"policy run {env_id}: {len(starts)} starts in {time.perf_counter() - t0:.1f} s")
+        for seed, rule in itertools.product(spec.seeds, spec.rules):
+            cfg = spec.distill_config(env_id, seed, rule)
+            d = Distiller(cfg, pol, data_dir(out, env_id, seed, rule), resume=True, teacher_info=info, log=None)
+            if len(d.metrics) < cfg.rounds + 1:
+                t0 = time.perf_counter()
+                d.run()
+                log(f"data {env_id} seed {seed} rule {rule}: rounds 0-{cfg.rounds} in "
+                    f"{time.perf_counter() - t0:.1f} s")
+
+
+# ----------------------------------------------------------------------------- one cell
+def latency(tree, X: np.ndarray, repeats: int = 201) -> dict:
+    """Median µs per state of predict + explain: one state at a time, and batched."""
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    k, d = tree.n_outputs_, tree.n_features_in_
+    a, att = np.empty(k), np.empty((k, d))
+    rows = X[np.arange(repeats) % len(X)]
+    for x in rows[:10]:
+        tree.predict_explain_one(x, a, att)  # warm-up (numba)
+    one = []
+    for x in rows:
+        t0 = time.perf_counter_ns()
+        tree.predict_explain_one(x, a, att)
+        one.append(time.perf_counter_ns() - t0)
+    B = X[np.arange(LATENCY_BATCH) % len(X)]
+    ya, yatt = np.empty((len(B), k)), np.empty((len(B), k, d))
+    tree.predict_explain(B, ya, yatt)
+    batch = []
+    for _ in range(5):
+        t0 = time.perf_counter_ns()
+        tree.predict_explain(B, ya, yatt)
+        batch.append((time.perf_counter_ns() - t0) / len(B))
+    return {"latency_one_us": float(np.median(one)) / 1e3, "latency_batch_us": float(np.median(batch)) / 1e3}
+
+
+def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
+    """Fit, score and time one cell; returns its CSV row (runs in a worker)."""
+    from bench._results import git_revision
+    from bench.distill import fit_on
+
+    t0 = time.perf_counter()
+    spec = MatrixSpec(**spec_d)
+    out = Path(out)
+    env_id = cell["env_id"]
+    pol, _ = teacher(spec.policy, env_id)
+    tree, fit = fit_on(data_dir(out, env_id, cell["seed"], cell["rule"]), cell["rounds"],
+                       {"max_leaves": cell["max_leaves"], "max_depth": cell["max_depth"],
+                        "min_samples_leaf": cell["min_samples_leaf"]}, seed=cell["seed"])
+    ctl = ev.TreeController(tree)
+    ro_p = ev.relabel(ev.Rollouts.load(out / f"policy_{env_id}.npz"), ctl, "tree")
+    starts, kw, _ = eval_setting(spec, env_id)
+    ro_t = ev.run(env_id, starts, ctl, pol, batch=spec.batch, env_kwargs=kw, drive_name="tree",
+                  beside_name="policy")
+    sc = scores_lib.score(ro_p, ro_t, cut=spec.cut)
+    lo, hi = tree.get_depth_range()
+    row = {**{k: cell[k] for k in ("cell", "env_id", "seed", "rule", "rounds", "max_leaves", "min_samples_leaf")},
+           "max_depth": "none" if cell["max_depth"] is None else cell["max_depth"],
+           "n_leaves": int(tree.get_n_leaves()), "depth_min": lo, "depth_max": hi,
+           "n_fit": fit["n_fit"], "fit_wall_s": round(fit["fit_wall_s"], 4), "fit_cpu_s": round(fit["fit_cpu_s"], 4)}
+    for where in ("policy_trajectories", "tree_trajectories"):
+        tag = "pol" if where == "policy_trajectories" else "tree"
+        f = sc[where]
+        for name in scores_lib.OUTPUTS:
+            row[f"{tag}_mae_{name}"] = _r(f[name]["mae"])
+            row[f"{tag}_mae_pct_{name}"] = _r(f[name]["mae_pct"])
+        row[f"{tag}_max_mae_pct"] = _r(f["max_mae_pct"])
+        row[f"{tag}_n"] = f["n"]
+    for who in ("policy", "tree"):
+        for o in scores_lib.OUTCOMES:
+            row[f"{who}_{o}_rate"] = sc[who][f"{o}_rate"]
+    row["crash_gap_points"] = round(sc["crash_gap_points"], 3)
+    row["dock_gap_points"] = round(sc["dock_gap_points"], 3)
+    row.update({k: round(v, 4) for k, v in latency(tree, ro_p.obs).items()})
+    row["git_revision"] = git_revision()
+    row["policy"] = spec.policy
+    row["cell_s"] = round(time.perf_counter() - t0, 2)
+    return row
+
+
+def _r(v):
+    return None if v is None else round(float(v), 4)
+
+
+# ----------------------------------------------------------------------------- files
+def read_cells(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def write_cells(path: Path, rows: list[dict]) -> None:
+    from bench._results import write_atomic
+
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: "" if r.get(k) is None else r.get(k) for k in cols})
+    write_atomic(path, buf.getvalue())
+
+
+def _num(v, default=float("nan")):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return default
+
+
+def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict) -> str:
+    from bench._results import markdown_table
+
+    rows = sorted(rows, key=lambda r: (r["env_id"], _num(r["max_leaves"]), r["max_depth"], _num(r["min_samples_leaf"]),
+                                       _num(r["rounds"]), _num(r["seed"]), r["rule"]))
+    order = [scores_lib.OUTPUTS[j] for j in scores_lib.PAPER_ORDER]
+    header = ["env", "seed", "rule", "rounds", "max leaves", "max depth", "min leaf", "leaves", "depth", "fit s",
+              *(f"{scores_lib.LABELS[o].split()[0]} %" for o in order), "max %", "tree-traj max %",
+              "policy crash %", "tree crash %", "gap pts", "µs one", "µs batch"]
+    body = []
+    for r in rows:
+        body.append([r["env_id"], r["seed"], r["rule"], r["rounds"], r["max_leaves"], r["max_depth"],
+                     r["min_samples_leaf"], r["n_leaves"], f"{r['depth_min']}-{r['depth_max']}",
+                     f"{_num(r['fit_wall_s']):.2f}", *(f"{_num(r[f'pol_mae_pct_{o}']):.2f}" for o in order),
+                     f"{_num(r['pol_max_mae_pct']):.2f}", f"{_num(r['tree_max_mae_pct']):.2f}",
+                     f"{100 * _num(r['policy_crashed_rate']):.1f}", f"{100 * _num(r['tree_crashed_rate']):.1f}",
+                     f"{_num(r['crash_gap_points']):+.1f}", f"{_num(r['latency_one_us']):.2f}",
+                     f"{_num(r['latency_batch_us']):.3f}"])
+    parts = [f"# Matrix {spec.name}", "",
+             f"{len(rows)} cells; teacher {spec.policy}; {spec.n} fixed starts per env; fidelity on steps < "
+             f"{spec.cut}: MAE in % of range on the policy's trajectories (Table I), max over outputs; "
+             "gap = tree crash rate − policy crash rate (points).", ""]
+    small = [r for r in rows if _num(r["n_leaves"]) <= 681]
+    if small:
+        best = min(small, key=lambda r: _num(r["pol_max_mae_pct"], float("inf")))
+        parts += [f"Best cell with ≤ 681 leaves (lowest max MAE %): `{best['cell']}`: max MAE "
+                  f"{_num(best['pol_max_mae_pct']):.2f} % (goal ≤ 4 %, paper 7.6-9.3 %), crash gap "
+                  f"{_num(best['crash_gap_points']):+.1f} points (goal ≤ +1, paper ≈ +3).", ""]
+    parts += [markdown_table(header, body), "",
+              f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""]
+    return "\n".join(parts)
+
+
+def plots(out: Path, rows: list[dict]) -> list[Path]:
+    """MAE, crash gap, fit time, depth vs leaves; one line per (env, depth, min leaf, rounds), mean over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict = {}
+    for r in rows:
+        key = (r["env_id"], r["max_depth"], r["min_samples_leaf"], r["rounds"], r["rule"])
+        groups.setdefault(key, {}).setdefault(int(r["max_leaves"]), []).append(r)
+    panels = [("mae", "max MAE over outputs (% of range)", lambda r: _num(r["pol_max_mae_pct"])),
+              ("crash_gap", "crash rate, tree − policy (points)", lambda r: _num(r["crash_gap_points"])),
+              ("fit_time", "fit time (s, wall)", lambda r: _num(r["fit_wall_s"])),
+              ("depth", "leaf depth (max; bar: min-max)", None)]
+    written = []
+    for stem, ylabel, get in panels:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for (env_id, depth, msl, rnd, rule), by_leaves in sorted(groups.items(), key=str):
+            xs = sorted(by_leaves)
+            label = f"depth {depth}, min leaf {msl}, rounds {rnd}" + (f", {rule}" if rule != "failed" else "") \
+                + (f", {env_id}" if len({k[0] for k in groups}) > 1 else "")
+            if get is None:
+                hi = [np.mean([_num(r["depth_max"]) for r in by_leaves[x]]) for x in xs]
+                lo = [np.mean([_num(r["depth_min"]) for r in by_leaves[x]]) for x in xs]
+                line = ax.plot(xs, hi, marker="o", label=label)[0]
+                ax.vlines(xs, lo, hi, color=line.get_color(), alpha=0.4)
+            else:
+                ax.plot(xs, [np.mean([get(r) for r in by_leaves[x]]) for x in xs], marker="o", label=label)
+        if stem == "mae":
+            ax.axhline(4.0, color="k", ls="--", lw=0.8, label="goal 4 %")
+        if stem == "crash_gap":
+            ax.axhline(1.0, color="k", ls="--", lw=0.8, label="goal +1 point")
+        if any(int(r["max_leaves"]) >= 256 for r in rows):
+            ax.axvline(681, color="grey", ls=":", lw=0.8, label="681 leaves (paper)")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("max_leaves")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out / f"{stem}_vs_leaves.png"
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        plt.close(fig)
+        from bench._results import write_atomic
+
+        write_atomic(p, buf.getvalue())
+        written.append(p)
+    return written
+
+
+# ----------------------------------------------------------------------------- the run
+def _executor(backend: str, workers: int, address: str | None):
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("--backend ray needs the 'ray' package, which is not installed "
+                             "(pip install 'ray[default]'); use --backend local")
+        return "ray"
+    if workers == 1:
+        return None
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                  initializer=ev._worker_init)
+
+
+def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, backend: str = "local",
+               address: str | None = None, command: list[str] | None = None, on_cell=None, log=print) -> list[dict]:
+    """Compute every cell not yet in ``cells.csv`` and rewrite the outputs; returns all rows.
+
+    ``on_cell(row)`` is called in this process after a cell is recorded (tests raise in it
+    to simulate a kill).
+    """
+    from bench._results import provenance, write_atomic, write_json
+
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    log = log or (lambda *a, **k: None)
+    out = spec.out_dir(root)
+    spec_path = out / "spec.json"
+    if spec_path.exists():
+        saved = json.loads(spec_path.read_text())["spec"]
+        fixed = {k: v for k, v in saved.items() if k not in AXES}
+        if fixed != spec.fixed():
+            diff = sorted(k for k in spec.fixed() if fixed.get(k) != spec.fixed()[k])
+            raise ValueError(f"{out} holds a matrix whose fixed settings differ in {diff}; use another --name")
+    executor = _executor(backend, workers, address)  # fail early on a missing package
+    prov = provenance(command)
+    write_json(spec_path, {"spec": dataclasses.asdict(spec), "provenance": prov})
+    prepare(spec, out, log)
+    csv_path = out / "cells.csv"
+    rows = read_cells(csv_path)
+    done = {r["cell"] for r in rows}
+    todo = [c for c in spec.cells() if c["cell"] not in done]
+    log(f"matrix {spec.name}: {len(spec.cells())} cells, {len(done)} done, {len(todo)} to compute")
+    spec_d = dataclasses.asdict(spec)
+
+    def record(row: dict) -> None:
+        if row["cell"] in {r["cell"] for r in rows}:
+            return
+        rows.append(row)
+        write_cells(csv_path, rows)
+        log(f"cell {row['cell']}: {row['n_leaves']} leaves, max MAE {_num(row['pol_max_mae_pct']):.2f} %, "
+            f"crash gap {_num(row['crash_gap_points']):+.1f} ({row['cell_s']} s)")
+        if on_cell is not None:
+            on_cell(row)
+
+    if executor is None:
+        for c in todo:
+            record(compute_cell(spec_d, str(out), c))
+    elif executor == "ray":
+        import ray
+
+        ray.init(address=address, ignore_reinit_error=True)
+        remote = ray.remote(compute_cell)
+        pending = [remote.remote(spec_d, str(out), c) for c in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            record(ray.get(ready[0]))
+    else:
+        import concurrent.futures as cf
+
+        try:
+            futures = [executor.submit(compute_cell, spec_d, str(out), c) for c in todo]
+            for f in cf.as_completed(futures):
+                record(f.result())
+        finally:
+            executor.shutdown(cancel_futures=True)
+    rank = {c["cell"]: i for i, c in enumerate(spec.cells())}
+    rows.sort(key=lambda r: rank.get(r["cell"], len(rank)))
+    write_cells(csv_path, rows)
+    write_atomic(out / "summary.md", summary_md(spec, rows, prov))
+    plots(out, rows)
+    return rows
+
+
+def _list(kind):
+    def parse(text: str):
+        vals = []
+        for item in text.split(","):
+            item = item.strip()
+            if kind is str:
+                vals.append(item)
+            elif item.lower() == "none":
+                vals.append(None)
+            else:
+                try:
+                    vals.append(int(item))
+                except ValueError:
+                    raise argparse.ArgumentTypeError(f"{item!r} is not an integer (or 'none' for depth)") from None
+        return vals
+    return parse
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dockbench matrix", description="Tree settings × rounds × seeds, scored on "
+                                "the fixed starts (Table I, crash gap, fit time, latency).")
+    p.add_argument("--name", required=True, help="results/matrix/<name>/ (rerun the same to resume)")
+    p.add_argument("--spec", default=None, help="JSON file with MatrixSpec fields (flags override it)")
+    p.add_argument("--policy", default=None, help="teacher: policy file or 'scripted' (default: scripted)")
+    p.add_argument("--envs", type=_list(str), default=None)
+    p.add_argument("--leaves", type=_list(int), default=None, help="max_leaves values, e.g. 32,64,681")
+    p.add_argument("--depth", type=_list(int), default=None, help="max_depth values, 'none' = unlimited")
+    p.add_argument("--min-samples-leaf", type=_list(int), default=None)
+    p.add_argument("--rounds", type=_list(int), default=None, help="distillation rounds of the data used")
+    p.add_argument("--seeds", type=_list(int), default=None)
+    p.add_argument("--rules", type=_list(str), default=None, help="failed (paper) and/or all (DAgger)")
+    p.add_argument("--n", type=int, default=None, help="fixed starts per env (default 1000)")
+    p.add_argument("--cut", type=int, default=None)
+    p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--set", dest="distill", action="append", default=None, metavar="KEY=VALUE",
+                   help="DistillConfig override for the data collection (repeatable), e.g. n_random=20000")
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2; 1 = in this process)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    p.add_argument("--root", default=None, help=f"parent directory (default {DEFAULT_DIR})")
+    args = p.parse_args(argv)
+    d = json.loads(Path(args.spec).read_text()) if args.spec else {}
+    d["name"] = args.name
+    for field, val in (("policy", args.policy), ("envs", args.envs), ("max_leaves", args.leaves),
+                       ("max_depth", args.depth), ("min_samples_leaf", args.min_samples_leaf),
+                       ("rounds", args.rounds), ("seeds", args.seeds), ("rules", args.rules), ("n", args.n),
+                       ("cut", args.cut), ("batch", args.batch), ("distill", args.distill)):
+        if val is not None:
+            d[field] = val
+    names = {f.name for f in dataclasses.fields(MatrixSpec)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown matrix spec fields {unknown}; allowed: {sorted(names)}")
+    spec = MatrixSpec(**d)
+    cmd = ["dockbench", "matrix", *(argv if argv is not None else sys.argv[1:])]
+    rows = run_matrix(spec, root=Path(args.root) if args.root else None, workers=args.workers,
+                      backend=args.backend, address=args.address, command=cmd)
+    print(f"{len(rows)} cells in {spec.out_dir(Path(args.root) if args.root else None)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""The main job: distil the shipped policy into a 681-leaf tree and score it as the paper does.
+
+``dockbench benchmark`` with no arguments:
+
+1. loads the shipped policy (``agents.DEFAULT_POLICY``; ``--policy PATH|scripted`` for
+   another teacher), and refuses with the way to train and ship one when it is missing;
+2. distils it (``bench.distill``: random feature-space samples + policy rollouts, then
+   rounds in which the tree drives and the states of its failed episodes are labelled,
+   the paper's rule) into a LinearModelTree with at most 681 leaves (the paper's size),
+   in ``results/benchmark/run_<teacher>/`` (resumable: a rerun reuses finished rounds);
+3. runs the policy and the tree from the published 1000 fixed starts (``results/starts``),
+   and writes ``results/benchmark.md`` + ``results/benchmark.json``: Table I on the
+   policy's trajectories beside the paper's numbers, the same on the tree's own
+   trajectories, docked / crashed / timeout rates, the crash gap beside the paper's
+   ≈ +3 points, the paired outcome table, and the goals of SPEC §5 with PASS / FAIL.
+
+Budget: at most 15 minutes on the 2-core development machine (the timings of each stage
+are written into the report). ``--quick`` is a seconds-long smoke run (tiny data,
+20 starts, short episodes; tests); its report goes to ``results/benchmark_quick.md``
+unless ``--out`` says otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+import time
+from pathlib import Path
+
+from bench import evaluate as ev
+from bench import scores as scores_lib
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_LEAVES = 681
+#: Paper's crash-rate gap (tree − policy) on its random starts, points (SPEC §5).
+PAPER_CRASH_GAP = 3.0
+#: The paper's setting for the distillation; everything else is DistillConfig's default.
+FULL = ["tree.max_leaves=681"]
+QUICK = ['env_kwargs={"max_episode_steps": 80}', "n_random=400", "rollout_starts=4", "rounds=1",
+         "starts_per_round=4", "heldout_starts=2", "check_starts=0", "cut=60", "batch=16",
+         'tree={"max_leaves": 8, "min_samples_leaf": 10}']
+QUICK_STARTS = 20
+
+
+def resolve_policy(spec: str | None) -> str:
+    """The teacher to load: ``spec``, or the shipped policy (ValueError saying how to make one)."""
+    if spec is not None:
+        if spec != "scripted" and not Path(spec).is_file():
+            raise ValueError(f"--policy must be a policy file or 'scripted', got {spec!r} (no such file)")
+        return spec
+    import agents
+
+    path = Path(agents.DEFAULT_POLICY)
+    if not path.is_file():
+        raise ValueError(f"the policy is not shipped yet: {path} does not exist. Train one with `dockbench train` "
+                         "(agents/train.py), ship it with `python -m agents.ship RUN_DIR`, or pass "
+                         "--policy PATH (a policy.pt from a training run) or --policy scripted (the scripted "
+                         "baseline, for checking the pipeline)")
+    return str(path)
+
+
+def _teacher_tag(policy: str) -> str:
+    if policy == "scripted":
+        return "scripted"
+    digest = hashlib.sha256(Path(policy).read_bytes()).hexdigest()[:10]
+    return f"{Path(policy).stem}_{digest}"
+
+
+def goals_md(sc: dict) -> str:
+    """SPEC §5's goals for this run, PASS / FAIL with the margin."""
+    from bench._results import markdown_table
+
+    fid = sc["policy_trajectories"]
+    worst = fid["max_mae_pct"]
+    gap = sc["crash_gap_points"]
+    pol = sc["policy"]
+    rows = [
+        ["MAE per output, % of range (max over outputs)", "7.6-9.3 %", "≤ 4 %", f"{worst:.2f} %",
+         "PASS" if worst <= 4.0 else f"FAIL by {worst - 4.0:.2f} points"],
+        ["crash rate, tree − policy", f"≈ +{PAPER_CRASH_GAP:.0f} points", "≤ +1 point", f"{gap:+.1f} points",
+         "PASS" if gap <= 1.0 else f"FAIL by {gap - 1.0:.1f} points"],
+        ["policy docking success", "not stated", "≥ 95 %, crashes ≤ 2 %",
+         f"{100 * pol['docked_rate']:.1f} %, crashes {100 * pol['crashed_rate']:.1f} %",
+         "PASS" if pol["docked_rate"] >= 0.95 and pol["crashed_rate"] <= 0.02 else "FAIL"],
+    ]
+    return markdown_table(["what", "paper", "goal", "ours", "verdict"], rows)
+
+
+def report_md(sc: dict, info: dict, prov: dict) -> str:
+    tree = info["tree"]
+    t = info["timing_s"]
+    head = [
+        "# dockbench benchmark: the policy distilled into a linear model tree", "",
+        *(["**Quick smoke run (`--quick`): tiny data and short episodes; not the benchmark.**", ""]
+          if info.get("quick") else []),
+        f"Teacher: `{info['policy']}`; env {sc['env_id']}; {sc['episodes']} fixed starts "
+        f"(`{info['starts_path']}`, seed {info['starts_seed']}, SHA-256 {info['starts_sha256'][:12]}…). "
+        f"Tree: {tree['n_leaves']} leaves (max {tree['max_leaves']}, the paper's 681), depth "
+        f"{tree['depth_min']}-{tree['depth_max']}, fitted on {tree['n_fit']:,} states after "
+        f"{tree['rounds']} data rounds (`{info['run_dir']}`).", "",
+        "## Goals (SPEC §5)", "", goals_md(sc), "",
+    ]
+    body = scores_lib.to_markdown(sc).split("\n", 1)[1]  # its sections, without its title
+    tail = [
+        "## Time", "",
+        f"Distillation {t['distill']:.0f} s, policy run {t['policy_run']:.0f} s, tree run {t['tree_run']:.0f} s, "
+        f"total {t['total']:.0f} s (budget 900 s on this machine: "
+        f"{'PASS' if t['total'] <= 900 else 'FAIL'}; a resumed run reuses finished rounds).", "",
+        f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", "",
+    ]
+    return "\n".join(head) + body + "\n" + "\n".join(tail)
+
+
+def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path | None = None,
+                  run_dir: Path | None = None, workers: int = 2, n: int | None = None,
+                  overrides: list[str] | None = None, command: list[str] | None = None, log=print) -> dict:
+    """Distil, evaluate on the fixed starts, write the report; returns the scores (with ``info``)."""
+    from bench import distill as dl
+    from bench import starts as starts_lib
+    from bench._results import provenance, write_atomic, write_json
+
+    log = log or (lambda *a, **k: None)
+    t_start = time.perf_counter()
+    policy = resolve_policy(policy)
+    out = Path(out) if out is not None else ROOT / "results" / ("benchmark_quick.md" if quick else "benchmark.md")
+    if out.suffix != ".md":
+        raise ValueError(f"--out must be a .md file (a .json is written beside it), got {out}")
+    cfg = dl.DistillConfig().override((QUICK if quick else FULL) + list(overrides or []))
+    if run_dir is None:
+        run_dir = out.parent / out.stem / f"run_{_teacher_tag(policy)}"
+    teacher, tinfo = ev.load_teacher(policy, cfg.env_id)
+    if policy != "scripted" and tinfo.get("env_id") not in (None, cfg.env_id):
+        raise ValueError(f"the policy was trained on {tinfo['env_id']!r}, the benchmark runs {cfg.env_id!r}")
+    log(f"distilling {policy} into ≤ {cfg.tree['max_leaves']} leaves in {run_dir}")
+    t0 = time.perf_counter()
+    d = dl.Distiller(cfg, teacher, run_dir, resume=True, teacher_info=tinfo, workers=workers,
+                     log=log)
+    metrics = d.run()
+    t_distill = time.perf_counter() - t0
+    tree = d.load_tree()
+    sset = starts_lib.load(cfg.env_id)
+    count = n if n is not None else (QUICK_STARTS if quick else len(sset))
+    if int(count) != count or not 1 <= count <= len(sset):
+        raise ValueError(f"n must be an integer in [1, {len(sset)}], got {count!r}")
+    starts = sset.starts[:count]
+    env_kwargs = {**sset.env_kwargs, **cfg.env_kwargs}
+    meta = {"starts_path": sset.path, "starts_seed": sset.seed, "starts_sha256": sset.sha256, "policy": policy}
+    log(f"running the policy and the tree from {count} fixed starts")
+    ro_p, ro_t = ev.policy_and_tree(teacher, ev.TreeController(tree), starts, cfg.env_id, batch=cfg.batch,
+                                    env_kwargs=env_kwargs, meta=meta, workers=workers)
+    ev.shutdown_pool()
+    sc = scores_lib.score(ro_p, ro_t, cut=cfg.cut)
+    lo, hi = tree.get_depth_range()
+    last = metrics[-1]
+    sc["info"] = {
+        **meta, "run_dir": str(run_dir), "quick": quick,
+        "tree": {"n_leaves": int(tree.get_n_leaves()), "max_leaves": cfg.tree["max_leaves"], "depth_min": lo,
+                 "depth_max": hi, "n_fit": last["n_fit"], "rounds": cfg.rounds, "fit_wall_s": last["fit_wall_s"]},
+        "timing_s": {"distill": t_distill, "policy_run": ro_p.meta["wall_s"], "tree_run": ro_t.meta["wall_s"],
+                     "total": time.perf_counter() - t_start},
+    }
+    cmd = command if command is not None else ["dockbench", "benchmark", *sys.argv[1:]]
+    prov = provenance(cmd, distill_config=cfg.to_dict())
+    write_json(out.with_suffix(".json"), {"provenance": prov, **sc})
+    write_atomic(out, report_md(sc, sc["info"], prov))
+    tree.save(out.parent / out.stem / f"tree_{_teacher_tag(policy)}.json")
+    log(f"wrote {out} ({sc['info']['timing_s']['total']:.0f} s)")
+    return sc
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="dockbench benchmark", description="Distil the shipped policy into a 681-leaf "
+                                "tree and score both on the 1000 fixed starts, beside the paper (Table I).")
+    p.add_argument("--policy", default=None, help="policy file or 'scripted' (default: agents.DEFAULT_POLICY)")
+    p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds): tiny data, 20 short episodes")
+    p.add_argument("--out", default=None, help="report path (default results/benchmark.md; .json beside it)")
+    p.add_argument("--run-dir", default=None, help="distillation run directory (default beside the report)")
+    p.add_argument("--n", type=int, default=None, help="fixed starts to use (default 1000; --quick 20)")
+    p.add_argument("--workers", type=int, default=2, help="processes for the rollouts (default 2)")
+    p.add_argument("overrides", nargs="*", help="DistillConfig key=value overrides (e.g. rounds=4)")
+    args = p.parse_args(argv)
+    cmd = ["dockbench", "benchmark", *(argv if argv is not None else sys.argv[1:])]
+    try:
+        run_benchmark(args.policy, quick=args.quick, out=Path(args.out) if args.out else None,
+                      run_dir=Path(args.run_dir) if args.run_dir else None, workers=args.workers, n=args.n,
+                      overrides=args.overrides, command=cmd)
+    except ValueError as exc:
+        print(f"dockbench benchmark: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

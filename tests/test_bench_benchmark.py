@@ -1,0 +1,82 @@
+"""The main job at tiny size with the scripted teacher: report written, numbers agree with the
+JSON and with an independent rescoring of the saved tree; a missing shipped policy is a clear error."""
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import json  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import agents  # noqa: E402
+from bench import benchmark as bm  # noqa: E402
+from bench import evaluate as ev  # noqa: E402
+from bench import scores  # noqa: E402
+from bench import starts as starts_lib  # noqa: E402
+from lmt import LinearModelTree  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "benchmark.md"
+    sc = bm.run_benchmark("scripted", quick=True, out=out, workers=1, log=None,
+                          command=["dockbench", "benchmark", "--quick"])
+    return out, sc
+
+
+def test_quick_benchmark_writes_table_i_beside_the_paper(quick):
+    out, sc = quick
+    md = out.read_text()
+    assert "Quick smoke run" in md and "dockbench benchmark --quick" in md
+    for label in ("f1 (kN)", "f2 (kN)", "α1 (deg)", "α2 (deg)", "f3 (kN)"):
+        assert md.count(f"| {label} |") == 2  # policy's and tree's trajectories
+    assert "15.84 (9.32 %)" in md  # the paper's f1 MAE beside ours
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert saved["episodes"] == bm.QUICK_STARTS == sc["episodes"]
+    gap = 100 * (saved["tree"]["crashed_rate"] - saved["policy"]["crashed_rate"])
+    assert saved["crash_gap_points"] == pytest.approx(gap)
+    assert f"{saved['crash_gap_points']:+.1f} points" in md
+    worst = saved["policy_trajectories"]["max_mae_pct"]
+    assert f"{worst:.2f} %" in md and ("PASS" if worst <= 4 else "FAIL by") in md
+    assert saved["info"]["tree"]["n_leaves"] <= 8
+
+
+def test_quick_benchmark_scores_agree_with_a_rescoring_of_its_tree(quick):
+    """Reload the saved tree, rerun the policy (scripted) from the same starts, recompute Table I by hand."""
+    out, sc = quick
+    tree = LinearModelTree.load(out.parent / "benchmark" / "tree_scripted.json")
+    assert tree.get_n_leaves() == sc["info"]["tree"]["n_leaves"]
+    sset = starts_lib.load("AsvDocking-v0")
+    teacher, _ = ev.load_teacher("scripted")
+    kw = {**sset.env_kwargs, "max_episode_steps": 80}
+    ro = ev.run("AsvDocking-v0", sset.starts[: bm.QUICK_STARTS], teacher, batch=16, env_kwargs=kw)
+    for o in scores.OUTCOMES:
+        assert np.sum(ro.outcome_names() == o) == sc["policy"][o]
+    keep = ro.step_index < sc["cut"]
+    pred = np.clip(tree.predict(ro.obs[keep].astype(np.float64)), -1, 1)
+    mae = np.abs(scores.physical(pred) - scores.physical(ro.actions[keep])).mean(0)
+    for j, name in enumerate(scores.OUTPUTS):
+        assert sc["policy_trajectories"][name]["mae"] == pytest.approx(mae[j], rel=1e-4, abs=1e-4)
+
+
+def test_rerun_reuses_the_distillation_rounds(quick):
+    out, sc = quick
+    run_dir = out.parent / "benchmark" / "run_scripted"
+    stamp = (run_dir / "tree_001.json").stat().st_mtime_ns
+    sc2 = bm.run_benchmark("scripted", quick=True, out=out, workers=1, log=None, n=5)
+    assert (run_dir / "tree_001.json").stat().st_mtime_ns == stamp
+    assert sc2["episodes"] == 5
+
+
+def test_missing_shipped_policy_says_how_to_make_one(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(agents, "DEFAULT_POLICY", tmp_path / "nope" / "policy.pt")
+    with pytest.raises(ValueError, match="not shipped yet.*dockbench train.*--policy"):
+        bm.resolve_policy(None)
+    assert bm.main(["--out", str(tmp_path / "b.md")]) == 2
+    assert "not shipped yet" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="no such file"):
+        bm.resolve_policy(str(tmp_path / "missing.pt"))
+    with pytest.raises(ValueError, match=r"\.md"):
+        bm.run_benchmark("scripted", quick=True, out=tmp_path / "b.txt", log=None)

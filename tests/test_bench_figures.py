@@ -1,0 +1,38 @@
+"""Every figure of ``dockbench explain --quick`` is written as a non-empty PNG; the case picker
+classifies paired outcomes as the paper's Figs. 3-5 do."""
+
+import numpy as np
+import pytest
+
+from bench import figures
+
+PNG = b"\x89PNG\r\n\x1a\n"
+FILES = ("paths_both_docked.png", "paths_tree_fails.png", "paths_both_fail.png", "attributions_episode.png",
+         "tree_path.png")
+
+
+def test_quick_writes_every_figure(tmp_path):
+    assert figures.main(["--quick", "--out", str(tmp_path)]) == 0
+    for name in FILES:
+        data = (tmp_path / name).read_bytes()
+        assert len(data) > 1000 and data.startswith(PNG), name
+    head, d = figures.mon.read_log(tmp_path / "monitor_episode.csv")
+    assert len(d["step"]) == head["episodes"][0]["steps"] > 0
+    np.testing.assert_allclose(np.abs(d["attr"]).sum(axis=2)[np.abs(d["attr"]).sum(axis=2) > 0], 1.0)
+
+
+def test_pick_cases():
+    p = ["docked", "docked", "crashed", "docked", "timeout", "docked"]
+    t = ["docked", "crashed", "crashed", "docked", "docked", "timeout"]
+    steps = [10, 50, 30, 40, 20, 60]
+    picks = figures.pick_cases(p, t, steps)
+    assert picks["both_docked"] == (3, "both_docked")  # the longer of starts 0 and 3
+    assert picks["tree_fails"] == (5, "tree_fails")
+    assert picks["both_fail"] == (2, "both_fail")
+    only = figures.pick_cases(["docked"], ["docked"])
+    assert only["both_fail"][1] == "both_docked"  # absent case: falls back, and says what it really is
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="--n"):
+        figures.main(["--quick", "--n", "0"])

@@ -12,6 +12,9 @@
   alarm steps shaded. Read from the monitor's CSV log ``monitor_episode.csv`` (``bench.monitor``).
 * ``tree_path.png`` (Fig. 1): the rules root → leaf for the episode's last step as text
   boxes, and that step's attributions as bars.
+* ``episode.gif`` (``--gif``): that episode as an animation, the hull on the harbour map beside
+  each step's attributions (5 × 9 heat map), leaf, alarm and both actions. Drawn from the
+  recorded poses, not the MuJoCo render (its OSMesa frames show no harbour here).
 
 ``--quick``: tiny images, a small tree fitted on the scripted teacher, short episodes
 (< 60 s; for CI). ``main(argv)`` is the ``dockbench explain`` entry point.
@@ -293,6 +296,83 @@ def fig_tree_path(tree, x: np.ndarray, policy_action: np.ndarray, out: Path, dpi
         plt.close(fig)
 
 
+def fig_episode_gif(tree, src: Source, e: int, out: Path, dpi: int, frames: int = 40, frame_ms: int = 200) -> Path:
+    """An animated GIF of the policy's episode e: the hull on the harbour map (left) and that
+    step's eq. 8 attributions (5 outputs × 9 features, right), with the tree/policy actions.
+
+    Drawn from the recorded poses with ``envs.plotting`` (not the MuJoCo render: in this
+    environment the OSMesa ``rgb_array`` frames show no harbour, see the report).
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon as MplPolygon
+    from PIL import Image
+
+    from envs.plotting import hull_outline, plot_harbour
+
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    obs, act, path = src.p_obs[e], src.p_act[e], src.p_paths[e]
+    steps = np.unique(np.linspace(0, len(obs) - 1, min(frames, len(obs))).round().astype(int))
+    m = mon.Monitor(tree)
+    fig, (ax, hx) = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw=dict(width_ratios=(1.0, 1.05)))
+    plot_harbour(ax=ax, show_reach=False)
+    pad = 60.0
+    lo, hi = path[:, :2].min(axis=0) - pad, path[:, :2].max(axis=0) + pad
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.plot(path[:, 0], path[:, 1], color="tab:blue", alpha=0.25, linewidth=1)
+    (trail,) = ax.plot([], [], color="tab:blue", linewidth=1.8, label=f"policy ({src.policy_name})")
+    hull = MplPolygon(hull_outline(*path[0]), closed=True, facecolor="tab:blue", edgecolor="k", zorder=9)
+    ax.add_patch(hull)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"start #{e}: {src.p_out[e]} after {(len(path) - 1) * CONTROL_DT:.0f} s", fontsize=10)
+    img = hx.imshow(np.zeros((5, 9)), cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
+    hx.set_xticks(range(9), OBS_SYMBOLS)
+    hx.set_yticks(range(5), vessel.OUTPUT_LABELS)
+    hx.set_xlabel("input feature (eq. 2)")
+    fig.colorbar(img, ax=hx, fraction=0.04, pad=0.02, label="I_f (eq. 8)")
+    cells = [[hx.text(f, c, "", ha="center", va="center", fontsize=8) for f in range(9)] for c in range(5)]
+    status = fig.text(0.3, 0.015, "", ha="left", fontsize=9, family="monospace")
+    hx.set_title("t = 0 s, leaf 0", fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    images = []
+    try:
+        for t in steps:
+            m.step(obs[t], act[t])
+            trail.set_data(path[:t + 1, 0], path[:t + 1, 1])
+            hull.set_xy(hull_outline(*path[t]))
+            img.set_data(m.attr)
+            for c in range(5):
+                for f in range(9):
+                    cells[c][f].set_text(f"{m.attr[c, f]:+.2f}")
+                    cells[c][f].set_color("w" if abs(m.attr[c, f]) > 0.6 else "k")
+            tc = vessel.action_to_command(m.tree_action) * vessel.OUTPUT_SCALE
+            pc = vessel.action_to_command(np.clip(act[t], -1, 1)) * vessel.OUTPUT_SCALE
+            hx.set_title(f"t = {t * CONTROL_DT:5.1f} s, leaf {m.leaf}" + ("  ALARM" if m.alarm else ""),
+                         fontsize=10, color="tab:red" if m.alarm else "k")
+            status.set_text("tree   " + "  ".join(f"{v:7.1f}" for v in tc) + "   (f1 f2 f3 kN, α1 α2 deg)\n"
+                            "policy " + "  ".join(f"{v:7.1f}" for v in pc))
+            fig.canvas.draw()
+            rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+            im = Image.fromarray(rgb)
+            if dpi != 100:
+                im = im.resize((max(8, int(im.width * dpi / 100)), max(8, int(im.height * dpi / 100))))
+            images.append(im.convert("P", palette=Image.ADAPTIVE, colors=128))
+    finally:
+        plt.close(fig)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=frame_ms, loop=0)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return out
+
+
 # ---------------------------------------------------------------- entry point
 def _defaults_from_scores(d: Path) -> dict:
     try:
@@ -315,7 +395,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="cut the small run's episodes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dpi", type=int, default=None)
+    p.add_argument("--gif", action="store_true", help="also write episode.gif (hull on the map + attributions)")
+    p.add_argument("--gif-frames", type=int, default=40)
     a = p.parse_args(argv)
+    if a.gif_frames < 1:
+        raise ValueError(f"--gif-frames must be >= 1, got {a.gif_frames}")
     if a.n < 1:
         raise ValueError(f"--n must be >= 1, got {a.n}")
     if a.max_steps is not None and a.max_steps < 1:
@@ -355,6 +439,9 @@ def main(argv: list[str] | None = None) -> int:
                                out / "tree_path.png", dpi,
                                f"Tree path and eq. 8 attributions at the last step ({(len(src.p_obs[e]) - 1) * CONTROL_DT:.0f} s)"
                                f" of start #{e} ({src.policy_name} drives, {tree_name} beside it)"))
+    if a.gif:
+        files.append(fig_episode_gif(tree, src, e, out / "episode.gif", 40 if a.quick else 75,
+                                     frames=4 if a.quick else a.gif_frames))
     for f in files + [csv]:
         print(f)
     print("cases:", {k: f"start {v[0]} ({v[1]})" for k, v in picks.items()})

@@ -12,7 +12,9 @@ FILES = ("paths_both_docked.png", "paths_tree_fails.png", "paths_both_fail.png",
 
 
 def test_quick_writes_every_figure(tmp_path):
-    assert figures.main(["--quick", "--out", str(tmp_path)]) == 0
+    assert figures.main(["--quick", "--gif", "--out", str(tmp_path)]) == 0
+    gif = (tmp_path / "episode.gif").read_bytes()
+    assert len(gif) > 1000 and gif[:6] in (b"GIF89a", b"GIF87a")
     for name in FILES:
         data = (tmp_path / name).read_bytes()
         assert len(data) > 1000 and data.startswith(PNG), name
@@ -33,6 +35,8 @@ def test_pick_cases():
     assert only["both_fail"][1] == "both_docked"  # absent case: falls back, and says what it really is
 
 
-def test_bad_arguments():
-    with pytest.raises(ValueError, match="--n"):
-        figures.main(["--quick", "--n", "0"])
+@pytest.mark.parametrize("args, name", [(["--n", "0"], "--n"), (["--gif-frames", "0"], "--gif-frames"),
+                                        (["--max-steps", "0"], "--max-steps")])
+def test_bad_arguments(args, name):
+    with pytest.raises(ValueError, match=name):
+        figures.main(["--quick"] + args)

@@ -38,7 +38,7 @@ class EnvConfig:
     # Upper bounds on ObservationNorm scales by feature name (envs.episodes.OBS_NAMES), e.g.
     # {"x_tilde": 30, "y_tilde": 30, "d_o": 15}: rollout stds of ~230 m leave 1 m near the berth
     # (0.7 m quay clearance) at 0.004 normalised units; capping trades range for resolution.
-    obs_scale_max: dict = field(default_factory=dict)
+    obs_scale_max: dict = field(default_factory=lambda: {"x_tilde": 30.0, "y_tilde": 30.0, "d_o": 15.0})
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.

@@ -49,12 +49,17 @@ def main(argv: list[str] | None = None) -> int:
     res = json.loads(out.read_text())
     summary = {k: res[k] for k in ("episodes", "success_rate", "crash_rate", "timeout_rate", "mean_return",
                                    "mean_length", "seed", "starts_rule", "git_revision", "date_utc")}
+    commands = []
+    for name in ("provenance.json", "provenance_resume.json"):
+        if (run / name).is_file():
+            commands.append(json.loads((run / name).read_text())["command"])
+    command = "\n".join(commands) or policy.info.get("command", "") or "?"
     meta = {"source_run": str(run), "source_file": src.name, "frames": policy.info["frames"],
-            "env_id": policy.info["env_id"], "train_command": policy.info.get("command", ""),
+            "env_id": policy.info["env_id"], "train_command": command,
             "trained_at_git_revision": policy.info["git_revision"],
             "training_eval_at_export": policy.info.get("evaluation", {}), "evaluation": summary}
     write_json(TRAINED / "evaluation.json", meta)
-    write_atomic(TRAINED / "COMMAND.txt", (policy.info.get("command", "") or "?") + "\n")
+    write_atomic(TRAINED / "COMMAND.txt", command + "\n")
     print(json.dumps(meta, indent=2))
     return 0
 

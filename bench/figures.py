@@ -41,7 +41,7 @@ OBS_LABELS = ("x̃ [m]", "ỹ [m]", "ψ̃ [rad]", "u [m/s]", "v [m/s]", "r [rad/
 OBS_SYMBOLS = ("x̃", "ỹ", "ψ̃", "u", "v", "r", "l", "d_o", "ψ̃_o")
 OBS_UNITS = ("m", "m", "rad", "m/s", "m/s", "rad/s", "", "m", "rad")
 DEFAULT_EVAL = "results/_scratch/eval_scripted"
-CONTROL_DT = 0.25  # s per control step (env default: 5 × 0.05 s)
+CONTROL_DT = 0.25  # s per control step (env default: 5 × 0.05 s); sources carry their own ``dt``
 
 
 def case_of(policy_outcome: str, tree_outcome: str) -> str:
@@ -94,6 +94,7 @@ class Source:
         self.policy_name, self.starts, self.note = policy_name, starts, note
         self.p_paths, self.t_paths, self.p_out, self.t_out = p_paths, t_paths, p_out, t_out
         self.p_obs, self.p_act = p_obs, p_act
+        self.dt = CONTROL_DT
 
     @classmethod
     def from_rollouts(cls, d: Path, policy_name: str):
@@ -102,17 +103,22 @@ class Source:
         a, b = Rollouts.load(d / "rollouts_policy.npz"), Rollouts.load(d / "rollouts_tree.npz")
         if a.n_episodes != b.n_episodes or not np.allclose(a.starts, b.starts):
             raise ValueError(f"{d}: the two rollouts must come from the same starts")
-        return cls(policy_name, a.starts, [a.path(e) for e in range(a.n_episodes)],
+        fs = (a.meta.get("env_kwargs") or {}).get("frame_skip")
+        src = cls(policy_name, a.starts, [a.path(e) for e in range(a.n_episodes)],
                    [b.path(e) for e in range(b.n_episodes)], list(a.outcome_names()), list(b.outcome_names()),
                    [a.obs[a.rows(e)] for e in range(a.n_episodes)],
                    [a.actions[a.rows(e)] for e in range(a.n_episodes)],
-                   f"{a.n_episodes} starts of {d}")
+                  f"{a.n_episodes} starts of {d}")
+        if fs:
+            src.dt = 0.05 * float(fs)  # 0.05 s physics step (envs.simulation default timestep)
+        return src
 
     @classmethod
     def from_run(cls, tree, policy, policy_name: str, n: int, max_steps: int | None, seed: int):
         from envs.docking import AsvDockingEnv
 
         env = AsvDockingEnv()
+        dt = float(env.dt)
         try:
             starts = np.array([env.reset(seed=seed + i)[1]["start"] for i in range(n)])
             res = {}
@@ -130,8 +136,10 @@ class Source:
         finally:
             env.close()
         cut = f", cut at {max_steps} steps" if max_steps else ""
-        return cls(policy_name, starts, res["policy"][0], res["tree"][0], res["policy"][1], res["tree"][1],
-                   res["policy"][2], res["policy"][3], f"small run: {n} starts{cut}")
+        src = cls(policy_name, starts, res["policy"][0], res["tree"][0], res["policy"][1], res["tree"][1],
+                  res["policy"][2], res["policy"][3], f"small run: {n} starts{cut}")
+        src.dt = dt
+        return src
 
 
 def quick_tree(policy, n: int = 4000, seed: int = 0):
@@ -158,8 +166,8 @@ def fig_paths(src: Source, picks: dict, out: Path, dpi: int, tree_name: str) -> 
             title = f"Case: {CASES.get(real, 'policy fails, tree docks')} (start #{e}; no start where " \
                     f"{CASES[want]} in {src.note})"
         p_steps, t_steps = len(src.p_paths[e]) - 1, len(src.t_paths[e]) - 1
-        trajs = {f"policy ({src.policy_name}): {src.p_out[e]}, {p_steps * CONTROL_DT:.0f} s": src.p_paths[e],
-                 f"tree ({tree_name}): {src.t_out[e]}, {t_steps * CONTROL_DT:.0f} s": src.t_paths[e]}
+        trajs = {f"policy ({src.policy_name}): {src.p_out[e]}, {p_steps * src.dt:.0f} s": src.p_paths[e],
+                 f"tree ({tree_name}): {src.t_out[e]}, {t_steps * src.dt:.0f} s": src.t_paths[e]}
         files.append(save_map(out / f"paths_{want}.png", trajectories=trajs, title=title, dpi=dpi, zoom=True,
                               outcome=f"{src.note}; start [x, y, ψ] = [{src.starts[e][0]:.0f} m, "
                                       f"{src.starts[e][1]:.0f} m, {math.degrees(src.starts[e][2]):.0f}°]"))
@@ -176,7 +184,7 @@ def monitor_log(tree, src: Source, e: int, path: Path, threshold=None) -> Path:
         log.record(0, t, poses[t])
     log.episodes.append(dict(start=np.asarray(src.starts[e]).tolist(), start_index=e, steps=len(src.p_obs[e]),
                              outcome=src.p_out[e], drive="policy", final_pose=poses[-1].tolist()))
-    return log.write(path, meta={"source": src.note, "policy": src.policy_name})
+    return log.write(path, meta={"source": src.note, "policy": src.policy_name, "dt_s": src.dt})
 
 
 def fig_attributions(csv: Path, out: Path, dpi: int, figsize=(11, 12)) -> Path:
@@ -184,7 +192,8 @@ def fig_attributions(csv: Path, out: Path, dpi: int, figsize=(11, 12)) -> Path:
     import matplotlib.pyplot as plt
 
     head, d = mon.read_log(csv)
-    t = d["step"] * CONTROL_DT
+    dt = float(head.get("dt_s", CONTROL_DT))
+    t = d["step"] * dt
     ep = head["episodes"][0]
     fig, axes = plt.subplots(5, 1, figsize=figsize, sharex=True)
     colors = plt.get_cmap("tab10").colors
@@ -214,7 +223,7 @@ def fig_attributions(csv: Path, out: Path, dpi: int, figsize=(11, 12)) -> Path:
                bbox_to_anchor=(0.5, 0.995))
     fig.suptitle(f"Eq. 8 relative feature contributions I_f = a_f x_f / Σ|a_j x_j| over one episode "
                  f"({head.get('policy', 'policy')} drives, tree beside it; {ep['outcome']} after "
-                 f"{ep['steps'] * CONTROL_DT:.0f} s, start #{ep.get('start_index', 0)})", fontsize=10, y=0.952)
+                 f"{ep['steps'] * dt:.0f} s, start #{ep.get('start_index', 0)})", fontsize=10, y=0.952)
     fig.tight_layout(rect=(0, 0, 1, 0.95))
     try:
         return _savefig(fig, out, dpi)
@@ -325,7 +334,7 @@ def fig_episode_gif(tree, src: Source, e: int, out: Path, dpi: int, frames: int 
     hull = MplPolygon(hull_outline(*path[0]), closed=True, facecolor="tab:blue", edgecolor="k", zorder=9)
     ax.add_patch(hull)
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"start #{e}: {src.p_out[e]} after {(len(path) - 1) * CONTROL_DT:.0f} s", fontsize=10)
+    ax.set_title(f"start #{e}: {src.p_out[e]} after {(len(path) - 1) * src.dt:.0f} s", fontsize=10)
     img = hx.imshow(np.zeros((5, 9)), cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
     hx.set_xticks(range(9), OBS_SYMBOLS)
     hx.set_yticks(range(5), vessel.OUTPUT_LABELS)
@@ -348,7 +357,7 @@ def fig_episode_gif(tree, src: Source, e: int, out: Path, dpi: int, frames: int 
                     cells[c][f].set_color("w" if abs(m.attr[c, f]) > 0.6 else "k")
             tc = vessel.action_to_command(m.tree_action) * vessel.OUTPUT_SCALE
             pc = vessel.action_to_command(np.clip(act[t], -1, 1)) * vessel.OUTPUT_SCALE
-            hx.set_title(f"t = {t * CONTROL_DT:5.1f} s, leaf {m.leaf}" + ("  ALARM" if m.alarm else ""),
+            hx.set_title(f"t = {t * src.dt:5.1f} s, leaf {m.leaf}" + ("  ALARM" if m.alarm else ""),
                          fontsize=10, color="tab:red" if m.alarm else "k")
             status.set_text("tree   " + "  ".join(f"{v:7.1f}" for v in tc) + "   (f1 f2 f3 kN, α1 α2 deg)\n"
                             "policy " + "  ".join(f"{v:7.1f}" for v in pc))
@@ -435,9 +444,10 @@ def main(argv: list[str] | None = None) -> int:
     csv = monitor_log(tree, src, e, out / "monitor_episode.csv")
     files.append(fig_attributions(csv, out / "attributions_episode.png", dpi))
     x, act = src.p_obs[e][-1], src.p_act[e][-1]
+    t_last = (len(src.p_obs[e]) - 1) * src.dt
     files.append(fig_tree_path(tree, np.asarray(x, np.float64), np.asarray(act, np.float64),
                                out / "tree_path.png", dpi,
-                               f"Tree path and eq. 8 attributions at the last step ({(len(src.p_obs[e]) - 1) * CONTROL_DT:.0f} s)"
+                               f"Tree path and eq. 8 attributions at the last step ({t_last:.0f} s)"
                                f" of start #{e} ({src.policy_name} drives, {tree_name} beside it)"))
     if a.gif:
         files.append(fig_episode_gif(tree, src, e, out / "episode.gif", 40 if a.quick else 75,

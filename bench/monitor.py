@@ -6,9 +6,10 @@ much each input pulls each output (eq. 8, I_cf = a_cf x_f / Σ_j |a_cj x_j|), an
 when the tree and the policy disagree. ``Monitor.step(obs, policy_action)`` does that with
 the tree's single-state fast path (``LinearModelTree.predict_explain_one``) into
 preallocated buffers, plus one small numba kernel for units, deviation and alarm, so a
-step allocates nothing. The rules of the path are not formatted per step (that costs
-far more than the budget); ``Monitor.rules()`` builds them on demand for the last state,
-and the log keeps the leaf, from which the path follows.
+step allocates nothing. The path is a lookup: ``Monitor.path()`` gives the node ids root →
+leaf from a per-leaf table built on first use; ``Monitor.rules()`` turns it into
+``lmt.Rule`` objects (feature, ≤/>, threshold, value) on demand, not per step; the log
+keeps the leaf, from which the path follows.
 
 **Deviation** per output c: d_c = tree_c − policy_c, in
 
@@ -52,6 +53,7 @@ import argparse
 import io
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -133,6 +135,7 @@ class Monitor:
         self.attr = np.zeros((5, 9))
         self.leaf = -1
         self.alarm = False
+        self._paths = None
         self.step(np.zeros(9), np.zeros(5))  # compile the kernels before the first real step
 
     def step(self, obs, policy_action) -> bool:
@@ -145,9 +148,37 @@ class Monitor:
                               self._physical, self.threshold, self.tree_action, self.deviation, self.alarms)
         return self.alarm
 
+    def path(self, leaf: int | None = None) -> np.ndarray:
+        """Node ids root → leaf of ``leaf`` (default: the last step's), from a per-leaf table built once."""
+        if self._paths is None:
+            t = self.tree
+            parent = np.full(len(t.children_left_), -1, dtype=np.int64)
+            for side in (t.children_left_, t.children_right_):
+                kids = np.flatnonzero(side >= 0)
+                parent[side[kids]] = kids
+            paths = []
+            for node in t.leaf_node_:
+                p = [int(node)]
+                while parent[p[-1]] >= 0:
+                    p.append(int(parent[p[-1]]))
+                paths.append(np.array(p[::-1], dtype=np.int64))
+            self._paths = paths
+        return self._paths[self.leaf if leaf is None else leaf]
+
     def rules(self):
-        """The rules root → leaf (``lmt.Rule``) for the last step's state (built on demand)."""
-        return self.tree.decision_rules(self._x)
+        """The rules root → leaf (``lmt.Rule``) for the last step's state, from the cached path:
+        a rule per branch node, "<=" where the state went left (eq. 4: left iff x_f <= t)."""
+        from lmt.tree import Rule
+
+        t, x = self.tree, self._x
+        names = t._feature_names()
+        nodes = self.path()
+        out = []
+        for node, nxt in zip(nodes[:-1], nodes[1:]):
+            f = int(t.feature_[node])
+            out.append(Rule(int(node), f, names[f], "<=" if nxt == t.children_left_[node] else ">",
+                            float(t.threshold_[node]), float(x[f])))
+        return out
 
 
 class EpisodeLog:
@@ -302,6 +333,11 @@ def bench(tree, n: int = 20_000, seed: int = 0, repeats: int = 5) -> dict:
         log.record(0, i, X[i, :3])
     res["step_plus_record"] = (time.perf_counter_ns() - t0) / n
     m.step(X[0], A[0])
+    m.path()
+    t0 = time.perf_counter_ns()
+    for _ in range(2000):
+        m.path()
+    res["path_lookup"] = (time.perf_counter_ns() - t0) / 2000
     t0 = time.perf_counter_ns()
     for _ in range(200):
         m.rules()
@@ -334,12 +370,15 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Monitor cost per control step", "",
         f"Tree `{a.tree}` ({tree.n_leaves_} leaves, depth {tree.get_depth_range()}); {a.n} random states, "
-        f"median of 5 passes; one process, OMP_NUM_THREADS={__import__('os').environ.get('OMP_NUM_THREADS', '?')}.", "",
+        f"median of 5 passes; one process, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '?')}; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs (other jobs share them: "
+        "numbers vary by about 2x between runs).", "",
         "| what | µs per step |", "| --- | --- |",
         f"| `Monitor.step`, physical units (tree action, deviation, leaf, eq. 8, alarm) | {us(r['physical'])} |",
         f"| `Monitor.step`, normalised units | {us(r['normalised'])} |",
         f"| of which `predict_explain_one` alone | {us(r['fast_path_only'])} |",
         f"| `Monitor.step` + `EpisodeLog.record` | {us(r['step_plus_record'])} |",
+        f"| `Monitor.path()` node ids root → leaf (table lookup) | {us(r['path_lookup'])} |",
         f"| `Monitor.rules()` on demand (not per step) | {us(r['rules_on_demand'])} |", "",
         f"Goal: ≤ 20 µs added per step → {'met' if max(r['physical'], r['normalised']) <= 20_000 else 'NOT met'}.",
         "", "```", json.dumps(prov, indent=1, default=str), "```", ""]

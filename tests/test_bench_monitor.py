@@ -39,7 +39,8 @@ def test_attributions_and_action_equal_lmt(tree):
         np.testing.assert_allclose(m.attr, ref_attr[i], rtol=0, atol=1e-12)
         np.testing.assert_allclose(m.tree_action, ref_y[i], rtol=0, atol=1e-12)
         assert m.leaf == ref_leaf[i]
-        assert [r.node for r in m.rules()] == [r.node for r in tree.decision_rules(X[i])]
+        assert m.rules() == tree.decision_rules(X[i])
+        assert m.path()[-1] == tree.leaf_node_[m.leaf] and m.path()[0] == 0
 
 
 @pytest.mark.parametrize("units", mon.UNITS)

@@ -35,8 +35,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER_LEAVES = 681
 #: Paper's crash-rate gap (tree − policy) on its random starts, points (SPEC §5).
 PAPER_CRASH_GAP = 3.0
-#: The paper's setting for the distillation; everything else is DistillConfig's default.
-FULL = ["tree.max_leaves=681"]
+#: The paper's setting for the distillation; everything else is DistillConfig's default, except the
+#: per-round check batch (diagnostics only, ~30 s a round here): the 1000 fixed starts score the tree.
+FULL = ["tree.max_leaves=681", "check_starts=0"]
 QUICK = ['env_kwargs={"max_episode_steps": 80}', "n_random=400", "rollout_starts=4", "rounds=1",
          "starts_per_round=4", "heldout_starts=2", "check_starts=0", "cut=60", "batch=16",
          'tree={"max_leaves": 8, "min_samples_leaf": 10}']

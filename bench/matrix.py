@@ -167,8 +167,11 @@ def teacher(spec_policy: str, env_id: str):
     return _TEACHERS[key]
 
 
-def prepare(spec: MatrixSpec, out: Path, log=print) -> None:
-    """Data collections and policy runs the cells share (each resumable / cached)."""
+def prepare(spec: MatrixSpec, out: Path, log=print, workers: int = 1) -> None:
+    """Data collections and policy runs the cells share (each resumable / cached).
+
+    ``workers`` processes split each rollout (``bench.evaluate.run``; results do not depend on it).
+    """
     from bench.distill import Distiller
 
     for env_id in spec.envs:
@@ -177,17 +180,40 @@ def prepare(spec: MatrixSpec, out: Path, log=print) -> None:
         if not p.exists():
             starts, kw, sinfo = eval_setting(spec, env_id)
             t0 = time.perf_counter()
-            ro = ev.run(env_id, starts, pol, batch=spec.batch, env_kwargs=kw, drive_name="policy", meta=sinfo)
+            ro = ev.run(env_id, starts, pol, batch=spec.batch, env_kwargs=kw, drive_name="policy", meta=sinfo,
+                        workers=workers)
             ro.save(p)
             log(f"policy run {env_id}: {len(starts)} starts in {time.perf_counter() - t0:.1f} s")
         for seed, rule in itertools.product(spec.seeds, spec.rules):
-            cfg = spec.distill_config(env_id, seed, rule)
-            d = Distiller(cfg, pol, data_dir(out, env_id, seed, rule), resume=True, teacher_info=info, log=None)
+            cfg = _grow_rounds(spec.distill_config(env_id, seed, rule), data_dir(out, env_id, seed, rule))
+            d = Distiller(cfg, pol, data_dir(out, env_id, seed, rule), resume=True, teacher_info=info, log=None,
+                          workers=workers)
             if len(d.metrics) < cfg.rounds + 1:
                 t0 = time.perf_counter()
                 d.run()
                 log(f"data {env_id} seed {seed} rule {rule}: rounds 0-{cfg.rounds} in "
                     f"{time.perf_counter() - t0:.1f} s")
+
+
+def _grow_rounds(cfg, run_dir: Path):
+    """A collection that already exists may hold more rounds than asked (keep them) or fewer (extend it).
+
+    Round r's data depend only on rounds < r, so raising ``rounds`` in its saved config
+    is a resume, not a change (the matrix's rounds axis may grow between runs).
+    """
+    from bench._results import write_json
+
+    p = run_dir / "config.json"
+    if not p.exists():
+        return cfg
+    saved = json.loads(p.read_text())
+    have = saved.get("config", {}).get("rounds")
+    if not isinstance(have, int) or {**saved["config"], "rounds": cfg.rounds} != cfg.to_dict():
+        return cfg  # a real difference: Distiller names it
+    if have >= cfg.rounds:
+        return dataclasses.replace(cfg, rounds=have)
+    write_json(p, {**saved, "config": cfg.to_dict()})
+    return cfg
 
 
 # ----------------------------------------------------------------------------- one cell
@@ -378,13 +404,19 @@ def plots(out: Path, rows: list[dict]) -> list[Path]:
 
 
 # ----------------------------------------------------------------------------- the run
-def _executor(backend: str, workers: int, address: str | None):
+def _check_backend(backend: str) -> None:
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if backend == "ray":
         import importlib.util
 
         if importlib.util.find_spec("ray") is None:
             raise ValueError("--backend ray needs the 'ray' package, which is not installed "
                              "(pip install 'ray[default]'); use --backend local")
+
+
+def _executor(backend: str, workers: int):
+    if backend == "ray":
         return "ray"
     if workers == 1:
         return None
@@ -404,8 +436,7 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     """
     from bench._results import provenance, write_atomic, write_json
 
-    if backend not in ("local", "ray"):
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    _check_backend(backend)  # fail early on a missing package
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     log = log or (lambda *a, **k: None)
@@ -417,10 +448,14 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
         if fixed != spec.fixed():
             diff = sorted(k for k in spec.fixed() if fixed.get(k) != spec.fixed()[k])
             raise ValueError(f"{out} holds a matrix whose fixed settings differ in {diff}; use another --name")
-    executor = _executor(backend, workers, address)  # fail early on a missing package
     prov = provenance(command)
     write_json(spec_path, {"spec": dataclasses.asdict(spec), "provenance": prov})
-    prepare(spec, out, log)
+    try:
+        # Rollouts split over processes only when big enough to pay for spawning them (seconds).
+        prepare(spec, out, log, workers=workers if backend == "local" and spec.n >= 64 else 1)
+    finally:
+        ev.shutdown_pool()
+    executor = _executor(backend, workers)
     csv_path = out / "cells.csv"
     rows = read_cells(csv_path)
     done = {r["cell"] for r in rows}

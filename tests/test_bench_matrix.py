@@ -114,6 +114,13 @@ def test_killed_matrix_resumes_without_duplicate_or_missing_cells(quick, tmp_pat
     third = []
     mx.run_matrix(spec, root=tmp_path, workers=1, log=None, on_cell=lambda row: third.append(row))
     assert third == []
+    # A longer rounds axis extends the shared collection instead of starting again.
+    grown = mx.MatrixSpec(name="killed", **{**QUICK, "rounds": [0, 1, 2]})
+    added = []
+    mx.run_matrix(grown, root=tmp_path, workers=1, log=None, on_cell=lambda row: added.append(row["cell"]))
+    assert sorted(added) == sorted(c["cell"] for c in grown.cells() if c["rounds"] == 2)
+    assert (mx.data_dir(out, "AsvDocking-v0", 0, "failed") / "data_001.npz").stat().st_mtime_ns == data_stamp
+    assert len(_rows(out / "cells.csv")) == 6
     # Changing a fixed setting under the same name is refused.
     with pytest.raises(ValueError, match="fixed settings differ"):
         mx.run_matrix(mx.MatrixSpec(name="killed", **{**QUICK, "n": 3}), root=tmp_path, workers=1, log=None)

@@ -73,8 +73,13 @@ DEFAULT_THRESHOLD = {"physical": 0.1 * (vessel.OUTPUT_HIGH - vessel.OUTPUT_LOW),
 
 @njit(cache=True, nogil=True)
 def _deviate(y_tree, tree_is_command, policy, hi, lo, scale, physical, thr, tree_act, dev, alarm):
-    """Tree output → clipped action; d = tree − policy (physical or normalised); alarm |d| > thr."""
-    any_alarm = False
+    """Tree output → clipped action; d = tree − policy (physical or normalised); alarm |d| > thr.
+
+    Returns 1 (some output alarms), 0, or -1 when the policy's action is not finite."""
+    for c in range(5):
+        if not np.isfinite(policy[c]):
+            return -1
+    any_alarm = 0
     for c in range(5):
         t = y_tree[c]
         if tree_is_command:  # kN / deg → normalised action (piecewise linear, 0 ↦ 0)
@@ -92,7 +97,8 @@ def _deviate(y_tree, tree_is_command, policy, hi, lo, scale, physical, thr, tree
         dev[c] = d
         a = abs(d) > thr[c]
         alarm[c] = a
-        any_alarm = any_alarm or a
+        if a:
+            any_alarm = 1
     return any_alarm
 
 
@@ -143,9 +149,12 @@ class Monitor:
         x, p = self._x, self._p
         x[:] = obs
         p[:] = policy_action
-        self.leaf = self.tree.predict_explain_one(x, self._y, self.attr)
-        self.alarm = _deviate(self._y, self.tree_is_command, p, self._hi, self._lo, self._scale,
-                              self._physical, self.threshold, self.tree_action, self.deviation, self.alarms)
+        self.leaf = self.tree.predict_explain_one(x, self._y, self.attr)  # ValueError for a non-finite state
+        code = _deviate(self._y, self.tree_is_command, p, self._hi, self._lo, self._scale,
+                        self._physical, self.threshold, self.tree_action, self.deviation, self.alarms)
+        if code < 0:
+            raise ValueError(f"policy_action must be 5 finite numbers (f1 f2 f3 α1 α2, normalised), got {p}")
+        self.alarm = code == 1
         return self.alarm
 
     def path(self, leaf: int | None = None) -> np.ndarray:

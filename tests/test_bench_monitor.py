@@ -84,6 +84,14 @@ def test_bad_threshold_raises(tree, bad):
         mon.Monitor(tree, threshold=bad)
 
 
+def test_non_finite_inputs_raise(tree):
+    m = mon.Monitor(tree)
+    with pytest.raises(ValueError, match="policy_action"):
+        m.step(np.zeros(9), [0, 0, np.nan, 0, 0])
+    with pytest.raises(ValueError, match="finite"):
+        m.step(np.r_[np.inf, np.zeros(8)], np.zeros(5))
+
+
 def test_bad_units_raises(tree):
     with pytest.raises(ValueError, match="units"):
         mon.Monitor(tree, units="kN")

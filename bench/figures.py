@@ -17,7 +17,8 @@
   recorded poses, not the MuJoCo render (its OSMesa frames show no harbour here).
 
 ``--quick``: tiny images, a small tree fitted on the scripted teacher, short episodes
-(< 60 s; for CI). ``main(argv)`` is the ``dockbench explain`` entry point.
+(< 60 s; for CI), written to ``results/_scratch/figures-quick`` unless ``--out`` says otherwise.
+``main(argv)`` is the ``dockbench explain`` entry point.
 """
 
 from __future__ import annotations
@@ -398,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
                         "scores.json); default %(default)s")
     p.add_argument("--policy", default=None, help="policy file or 'scripted' (default: the eval's, else scripted)")
     p.add_argument("--tree", default=None, help="tree JSON (default: the eval's)")
-    p.add_argument("--out", default="results/figures")
+    p.add_argument("--out", default=None,
+                   help="output folder (default results/figures; with --quick results/_scratch/figures-quick, "
+                        "so CI never overwrites the committed figures)")
     p.add_argument("--quick", action="store_true", help="tiny figures, small tree, short run (< 60 s; CI)")
     p.add_argument("--n", type=int, default=6, help="starts of the small run used without rollouts")
     p.add_argument("--max-steps", type=int, default=None, help="cut the small run's episodes")
@@ -418,7 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     from bench.evaluate import load_teacher, load_tree
 
-    out, ev_dir = Path(a.out), Path(a.eval_dir)
+    out = Path(a.out or ("results/_scratch/figures-quick" if a.quick else "results/figures"))
+    ev_dir = Path(a.eval_dir)
     dflt = {} if a.quick else _defaults_from_scores(ev_dir)
     policy_spec = a.policy or dflt.get("policy") or "scripted"
     policy, _ = load_teacher(policy_spec)

@@ -186,7 +186,8 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if self._renderer is None:
             from .rendering import make_renderer
             self._renderer = make_renderer(self.sim.model, 480, 480)
-        self._renderer.update_scene(self.sim.data, camera="map")
+        from .rendering import update_scene
+        update_scene(self._renderer, self.sim.model, self.sim.data, "map")
         return self._renderer.render()
 
     def close_extras(self, **kwargs):

@@ -129,7 +129,8 @@ class AsvDockingEnv(gym.Env):
         if self._renderer is None:
             from .rendering import make_renderer
             self._renderer = make_renderer(self.sim.model, *self._render_size)
-        self._renderer.update_scene(self.sim.data, camera=self._camera)
+        from .rendering import update_scene
+        update_scene(self._renderer, self.sim.model, self.sim.data, self._camera)
         return self._renderer.render()
 
     def close(self):

@@ -18,3 +18,16 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Rend
     if vis.offheight < height or vis.offwidth < width:
         vis.offheight, vis.offwidth = max(vis.offheight, height), max(vis.offwidth, width)
     return mujoco.Renderer(model, height=height, width=width)
+
+
+def update_scene(renderer: mujoco.Renderer, model: mujoco.MjModel, data: mujoco.MjData, camera) -> None:
+    """Camera and light poses for the current state, then the scene.
+
+    The envs refresh only kinematics and contacts after a step (never
+    ``mj_forward``), which leaves cameras and lights where the last
+    ``mj_step`` put them; ``mj_comPos`` + ``mj_camlight`` (positions only, no
+    dynamics) bring the tracking camera and the lights to the current state.
+    """
+    mujoco.mj_comPos(model, data)
+    mujoco.mj_camlight(model, data)
+    renderer.update_scene(data, camera=camera)

@@ -248,12 +248,28 @@ def _osmesa_available() -> bool:
 @pytest.mark.skipif(not _osmesa_available() and not os.environ.get("CI"),
                     reason="libOSMesa not installed (scripts/install.sh installs it; CI must not skip)")
 def test_rgb_array_render_headless():
-    e = AsvDockingEnv(render_mode="rgb_array", width=160, height=120)
+    """Headless frames show the scene: the follow camera has the hull in the middle of the water,
+    the map camera the harbour; rendering never changes the trajectory."""
+    e = AsvDockingEnv(render_mode="rgb_array", width=160, height=120, camera="follow")
+    plain = AsvDockingEnv()
     e.reset(seed=0)
-    img = e.render()
+    plain.reset(seed=0)
+    for _ in range(8):
+        img = e.render()
+        o1, *_ = e.step(np.full(5, 0.4))
+        o2, *_ = plain.step(np.full(5, 0.4))
+        np.testing.assert_array_equal(o1, o2)
     assert img.shape == (120, 160, 3) and img.dtype == np.uint8
-    assert img.std() > 1.0  # not a blank frame
+    centre = img[50:70, 70:90].reshape(-1, 3).astype(float).mean(axis=0)
+    corner = img[:15, :15].reshape(-1, 3).astype(float).mean(axis=0)
+    assert np.abs(centre - corner).max() > 40  # a hull, not just water, at the centre
     e.close()
+    m = AsvDockingEnv(render_mode="rgb_array", width=160, height=120, camera="map")
+    m.reset(seed=0)
+    frame = m.render()
+    assert frame.std() > 20 and len(np.unique(frame.reshape(-1, 3), axis=0)) > 20  # water, land, quays
+    m.close()
+    plain.close()
 
 
 def test_compiled_nearest_obstacle_equals_python_bindings(env):

@@ -7,6 +7,9 @@ Subcommands (more arrive with the agents and bench issues):
 * ``starts``     the fixed 1000-start sets under ``results/starts/`` (``bench/starts.py``)
 * ``evaluate``   run a controller (policy, tree, tree beside policy) from a start set; Table I scores
 * ``distill``    iterative distillation of the policy into a linear model tree (``bench/distill.py``)
+* ``matrix``     the benchmark matrix over tree settings (``bench/matrix.py``)
+* ``benchmark``  the main job: shipped policy, 681 leaves, ``results/benchmark.md`` (``bench/benchmark.py``)
+* ``explain``    the paper's figures: paths, attributions, tree path, GIF (``bench/figures.py``)
 * ``bench-env``  environment speed benchmark (``bench/bench_env.py``)
 * ``bench-lmt``  linear model tree against its peers (``bench/bench_lmt.py``)
 """
@@ -85,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=_train)
     for name, text in (("starts", "the fixed start sets (dockbench starts --help)"),
                        ("evaluate", "run a controller from a start set and score it (dockbench evaluate --help)"),
-                       ("distill", "distil the policy into a linear model tree (dockbench distill --help)")):
+                       ("distill", "distil the policy into a linear model tree (dockbench distill --help)"),
+                       ("matrix", "the benchmark matrix over tree settings (dockbench matrix --help)"),
+                       ("benchmark", "the main job: Table I beside the paper (dockbench benchmark --help)"),
+                       ("explain", "the paper's figures (dockbench explain --help)")):
         sub.add_parser(name, help=text)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
@@ -109,7 +115,9 @@ def _forward(module: str):
 
 
 _FORWARDED = {"train": _train, "bench-lmt": _bench_lmt, "starts": _forward("bench.starts"),
-              "evaluate": _forward("bench.evaluate"), "distill": _forward("bench.distill")}
+              "evaluate": _forward("bench.evaluate"), "distill": _forward("bench.distill"),
+              "matrix": _forward("bench.matrix"), "benchmark": _forward("bench.benchmark"),
+              "explain": _forward("bench.figures")}
 
 
 if __name__ == "__main__":

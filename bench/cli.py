@@ -16,11 +16,17 @@ Subcommands (more arrive with the agents and bench issues):
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from pathlib import Path
+import os
+
+# Before anything imports torch: with another busy process on 2 cores, OpenMP's spinning
+# threads collapse torch's throughput (STACK.md); passive waiting avoids it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 
 def _demo(args: argparse.Namespace) -> int:

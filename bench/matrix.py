@@ -346,6 +346,10 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict) -> str:
         parts += [f"Best cell with ≤ 681 leaves (lowest max MAE %): `{best['cell']}`: max MAE "
                   f"{_num(best['pol_max_mae_pct']):.2f} % (goal ≤ 4 %, paper 7.6-9.3 %), crash gap "
                   f"{_num(best['crash_gap_points']):+.1f} points (goal ≤ +1, paper ≈ +3).", ""]
+        safe = min(small, key=lambda r: (_num(r["crash_gap_points"], float("inf")),
+                                         _num(r["pol_max_mae_pct"], float("inf"))))
+        parts += [f"Best cell with ≤ 681 leaves (lowest crash gap): `{safe['cell']}`: crash gap "
+                  f"{_num(safe['crash_gap_points']):+.1f} points, max MAE {_num(safe['pol_max_mae_pct']):.2f} %.", ""]
     parts += [markdown_table(header, body), "",
               f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""]
     return "\n".join(parts)

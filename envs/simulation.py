@@ -33,6 +33,9 @@ HULL_JOINTS = ("x", "y", "yaw")
 
 
 
+_DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+
 def _id(model: mujoco.MjModel, objtype: mujoco.mjtObj, name: str) -> int:
     i = mujoco.mj_name2id(model, objtype, name)
     if i < 0:
@@ -65,6 +68,9 @@ class HarbourSimulation:
         self.model = m = compose.build_scene(self.harbour, n_hulls=n, timestep=timestep)
         self.data = d = mujoco.MjData(m)
         self.control_dt = m.opt.timestep * self.frame_skip
+        # Farthest any hull point can move in one control step, with a factor 2 of margin:
+        # speed ≤ 10 m/s and yaw rate ≤ 1 rad/s at ≤ 20 m from the CG give ≤ 30 m/s · control_dt.
+        self.contact_margin = 1.0 + 2.0 * 30.0 * self.control_dt
         self.prefixes = [compose.hull_prefix(i, n) for i in range(n)]
 
         J, A, G, S = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR,
@@ -220,12 +226,22 @@ class HarbourSimulation:
         m, d = self.model, self.data
         step1, step2, hydro = mujoco.mj_step1, mujoco.mj_step2, self.hydro.callback
         self.contact[:] = False
-        for _ in range(self.frame_skip):
-            step1(m, d)
-            hydro(m, d)  # adds the callback-owned forces to qfrc_passive (Fossen terms, see hydrodynamics)
-            step2(m, d)
-            if d.ncon:
-                self._mark_contacts()
+        # Hulls all farther than contact_margin from every obstacle (at the last observation)
+        # cannot touch one within this control step: skip collision detection in its
+        # substeps. With no contact possible the result is the same, only cheaper.
+        far = bool(self._sensed["obstacle_distance"].min() > self.contact_margin)
+        if far:
+            m.opt.disableflags |= _DSBL_CONTACT
+        try:
+            for _ in range(self.frame_skip):
+                step1(m, d)
+                hydro(m, d)  # adds the callback-owned forces to qfrc_passive (Fossen terms, see hydrodynamics)
+                step2(m, d)
+                if d.ncon:
+                    self._mark_contacts()
+        finally:
+            if far:
+                m.opt.disableflags &= ~_DSBL_CONTACT
         self.refresh()
 
     def refresh(self) -> None:

@@ -165,6 +165,7 @@ def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path |
     prov = provenance(cmd, distill_config=cfg.to_dict())
     write_json(out.with_suffix(".json"), {"provenance": prov, **sc})
     write_atomic(out, report_md(sc, sc["info"], prov))
+    (out.parent / out.stem).mkdir(parents=True, exist_ok=True)  # beside the report, for any --out
     tree.save(out.parent / out.stem / f"tree_{_teacher_tag(policy)}.json")
     log(f"wrote {out} ({sc['info']['timing_s']['total']:.0f} s)")
     return sc

@@ -192,22 +192,12 @@ class HarbourSimulation:
         return out
 
     # ------------------------------------------------------------- actuation
-    def command(self, commands: np.ndarray, hulls=None) -> None:
-        """Set physical commands [f1, f2, f3 (N), α1, α2 (rad)] for the next control step.
+    def command_actions(self, actions: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Actuator controls for all hulls from clipped normalised actions (n, 5); ended hulls get zero.
 
         Thrust goes to the lagged thrust actuators (ctrl in kN). The azimuth angle
         becomes a rate command for the slew-limited reference: the rate that reaches
         the commanded angle at the end of the control step, clipped to ±slew rate.
-        """
-        idx = slice(None) if hulls is None else np.asarray(hulls)
-        commands = np.asarray(commands, dtype=np.float64).reshape(-1, 5)
-        ctrl = self._ctrl
-        ctrl[self.thrust_act[idx]] = commands[:, :3] / self._thrust_scale[idx]
-        rate = (commands[:, 3:] - self._act[self.slew_actadr[idx]]) / self.control_dt
-        ctrl[self.slew_act[idx]] = np.clip(rate, -self.slew_rate, self.slew_rate)
-
-    def command_actions(self, actions: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """``command`` for all hulls from clipped normalised actions (n, 5); ended hulls get zero.
 
         Returns the physical commands (n, 5). One compiled pass (``_kernels.apply_commands``).
         """
@@ -361,8 +351,3 @@ class HarbourSimulation:
         hydro, self.hydro = getattr(self, "hydro", None), None
         if hydro is not None:
             hydro.uninstall()
-
-
-def action_to_command(action: np.ndarray) -> np.ndarray:
-    """Normalised action → physical command (N, rad); see ``vessel.action_to_command``."""
-    return vessel.action_to_command(action)

@@ -18,6 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
+def parse_assignment(item: str, form: str = "key=value") -> tuple[str, object]:
+    """``key=value`` → (key, value): the value as JSON, else the bare string (command-line overrides)."""
+    if "=" not in item:
+        raise ValueError(f"override {item!r} must look like {form}")
+    key, raw = item.split("=", 1)
+    try:
+        return key, json.loads(raw)
+    except json.JSONDecodeError:
+        return key, raw
+
+
 @dataclass
 class EnvConfig:
     """Which environment and how many vessels step together in the batched env."""
@@ -174,13 +185,7 @@ class TrainConfig:
         """Apply ``group.field=value`` strings (JSON values; dict fields merge)."""
         data = self.to_dict()
         for item in assignments:
-            if "=" not in item:
-                raise ValueError(f"override {item!r} must look like group.field=value (e.g. optim.lr=1e-4)")
-            key, raw = item.split("=", 1)
-            try:
-                value = json.loads(raw)
-            except json.JSONDecodeError:
-                value = raw
+            key, value = parse_assignment(item, "group.field=value (e.g. optim.lr=1e-4)")
             parts = key.split(".")
             node = data
             for p in parts[:-1]:

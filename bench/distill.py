@@ -70,6 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.config import parse_assignment
 from bench import evaluate as ev
 from bench import scores as scores_lib
 
@@ -165,13 +166,7 @@ class DistillConfig:
         """``key=value`` (JSON values; bare words are strings), ``tree.<arg>=value`` for the tree."""
         d = self.to_dict()
         for item in items:
-            if "=" not in item:
-                raise ValueError(f"override {item!r} must look like key=value")
-            key, raw = item.split("=", 1)
-            try:
-                value = json.loads(raw)
-            except json.JSONDecodeError:
-                value = raw
+            key, value = parse_assignment(item)
             if key.startswith("tree."):
                 d["tree"][key[5:]] = value
             else:

@@ -40,8 +40,8 @@ class EnvConfig:
     # c_proximity 0.05 -> 0.01: the env's per-step quay-proximity penalty (~0.03/step running
     # along the quay 20 m from the berth) outweighed the progress reward of a slow final approach.
     task: dict = field(default_factory=lambda: {"c_proximity": 0.01})
-    # agents.shaping.ShapingParams fields ({} = none): aligned, slow approach to a point 1.5 m off the berth.
-    shaping: dict = field(default_factory=lambda: {"offset": 1.5, "k_dist": 0.1, "k_heading": 1.0,
+    # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth point.
+    shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.1, "k_heading": 1.0,
                                                    "k_speed": 0.5, "length": 20.0})
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm

@@ -62,9 +62,16 @@ __all__ = [
     "local_to_lonlat",
 ]
 
-# Distance (m) from a quay face to the moored vessel's centre line: half of
-# Gunnerus's 9.6 m beam (SPEC vessel data) plus a 0.7 m fender gap (assumed).
-BERTH_STANDOFF = 4.8 + 0.7
+# Distance (m) from a quay face to the berthing point (the CG at the end of the
+# berthing phase; the mooring phase's last sideways push onto the fenders, which the
+# paper leaves out, starts here). Chosen so that no pose inside the docking tolerance
+# box (envs.task: 3 m, 10°) touches the quay, with margin: by the conservative
+# HULL_BOX, half of Gunnerus's 9.6 m beam (SPEC vessel data) + 3.0 m position
+# tolerance + 19.3 m (CG to stem) · sin 10° (3.35 m) = 11.15 m, rounded up to 12 m;
+# the real hull (pointed bow) then clears the quay by ≥ 2.26 m everywhere in the box
+# (tests/test_compose.py). A 5.5 m standoff (0.7 m fender gap) put the tolerance box
+# across the crash region, and PPO learned to hold off the berth.
+BERTH_STANDOFF = 12.0
 
 _EARTH_RADIUS = 6_371_008.8  # m, IUGG mean Earth radius
 
@@ -637,7 +644,7 @@ class Harbour:
 # The harbours
 # --------------------------------------------------------------------------
 
-_F = -BERTH_STANDOFF  # y of Brattørkaia's quay face; the berth (origin) lies 5.5 m north of it
+_F = -BERTH_STANDOFF  # y of Brattørkaia's quay face; the berth (origin) lies 12 m north of it
 
 
 def _trondheim() -> Harbour:
@@ -680,7 +687,7 @@ def _trondheim() -> Harbour:
     )
     berths = (
         Berth("brattorkaia", 0.0, 0.0, 0.0,
-              "Brattørkaia main quay face (y = -5.5 m) between Pir 1 and Pir 2, bow east, quay to starboard"),
+              "Brattørkaia main quay face (y = -12 m) between Pir 1 and Pir 2, bow east, quay to starboard"),
         Berth("pir2_east", 240.0 + BERTH_STANDOFF, 60.0, math.pi / 2,
               "outer (east) face of Pir 2, bow north (out of the slip), pier to port"),
         Berth("nyhavna_breakwater", 640.0, 80.0 - BERTH_STANDOFF, math.pi,

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from envs import compose
+from envs import compose, harbour
 from envs.harbour import BASIN, TRONDHEIM, convex_polygon_distance
 from envs.plotting import GUNNERUS_OUTLINE
 
@@ -144,8 +144,11 @@ def test_hull_quay_contact_and_open_water(scene):
         return sum(1 for c in d.contact[: d.ncon]
                    if {int(c.geom[0]), int(c.geom[1])} & {hull} and {int(c.geom[0]), int(c.geom[1])} & obstacles)
 
-    place(m, d, [(0.0, -3.0, 0.0)])  # 2.3 m into the Brattørkaia face
+    face = -harbour.BERTH_STANDOFF  # y of the Brattørkaia face
+    place(m, d, [(0.0, face + 4.8 - 2.3, 0.0)])  # 2.3 m into the Brattørkaia face
     assert hull_obstacle_contacts() > 0
+    place(m, d, [(0.0, face + 4.8 + 0.3, 0.0)])  # 0.3 m off it
+    assert d.ncon == 0
     place(m, d, [(-260.0, 50.0, 0.3)])  # on Pir 1
     assert hull_obstacle_contacts() > 0
     for pose in [(0.0, 0.0, 0.0), (0.0, 200.0, 1.0), (-400.0, 300.0, -2.0)]:  # moored, open water
@@ -153,12 +156,37 @@ def test_hull_quay_contact_and_open_water(scene):
         assert d.ncon == 0, pose
 
 
+def test_docking_tolerance_box_never_touches_the_quay(scene):
+    """Every pose that counts as docked (envs.task tolerances) is clear of the quay,
+    by MuJoCo's own distance query: the berth's standoff was chosen for this
+    (envs.harbour.BERTH_STANDOFF). The worst pose is 3 m towards the quay at +10°
+    (the transom swings in): 2.26 m clear; 2.5 m further in it touches."""
+    from envs.task import DockingTask
+    task = DockingTask()
+    m, d = scene, mujoco.MjData(scene)
+    hull = _id(m, G, "hull")
+    obstacles = compose.obstacle_geom_ids(m)
+    fromto = np.zeros(6)
+
+    def clearance(pose):
+        place(m, d, [pose])
+        return min(mujoco.mj_geomDistance(m, d, hull, int(g), 50.0, fromto) for g in obstacles)
+
+    r, h = task.position_tolerance, task.heading_tolerance
+    worst = min(clearance((r * np.cos(b), r * np.sin(b), psi))
+                for b in np.linspace(0.0, 2 * np.pi, 37) for psi in np.linspace(-h, h, 5))
+    assert 1.0 < worst < 3.0
+    assert clearance((0.0, -r, h)) == pytest.approx(worst, abs=1e-6)
+    place(m, d, [(0.0, -r - 2.5, h)])
+    assert d.ncon > 0
+
+
 def test_hulls_never_touch_each_other():
     m = compose.build_scene(n_hulls=3)
     d = mujoco.MjData(m)
     place(m, d, [(0.0, 200.0, 0.0), (5.0, 201.0, 0.5), (0.0, 200.0, 3.0)], n=3)  # overlapping
     assert d.ncon == 0
-    place(m, d, [(0.0, -3.0, 0.0), (0.0, 200.0, 0.0), (0.0, 200.0, 0.0)], n=3)  # hull0 into the quay
+    place(m, d, [(0.0, -harbour.BERTH_STANDOFF + 2.5, 0.0), (0.0, 200.0, 0.0), (0.0, 200.0, 0.0)], n=3)  # hull0 into the quay
     hull0 = _id(m, G, "hull0/hull")
     assert d.ncon > 0 and all(hull0 in (int(c.geom[0]), int(c.geom[1])) for c in d.contact[: d.ncon])
 

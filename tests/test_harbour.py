@@ -144,10 +144,11 @@ def test_signed_distance_matches_brute_force_sampling():
 def test_known_distances_at_the_berth():
     b = TRONDHEIM.berth
     assert (b.x, b.y, b.psi) == (0.0, 0.0, 0.0)
-    # quay face 5.5 m south of the berth point
+    # quay face 12 m south of the berth point
+    assert H.BERTH_STANDOFF == 12.0
     assert TRONDHEIM.signed_distance(np.array([[0.0, 0.0]]))[0] == pytest.approx(H.BERTH_STANDOFF)
-    assert TRONDHEIM.is_navigable(np.array([0.0, 0.0]), clearance=5.0)[0]
-    assert not TRONDHEIM.is_navigable(np.array([0.0, 0.0]), clearance=6.0)[0]
+    assert TRONDHEIM.is_navigable(np.array([0.0, 0.0]), clearance=11.5)[0]
+    assert not TRONDHEIM.is_navigable(np.array([0.0, 0.0]), clearance=12.5)[0]
     assert not TRONDHEIM.is_navigable(np.array([[0.0, -100.0], [-260.0, 50.0], [650.0, 90.0]])).any()
     with pytest.raises(ValueError, match="clearance"):
         TRONDHEIM.is_navigable(np.zeros(2), clearance=-1.0)
@@ -213,9 +214,9 @@ def test_convex_polygon_distance():
 
 def test_footprint_prefilter():
     h = TRONDHEIM
-    assert h.footprint_clear(0.0, 0.0, 0.0)  # moored: 0.7 m off the quay
-    assert not h.footprint_clear(0.0, 0.0, 0.0, clearance=1.0)
-    assert not h.footprint_clear(0.0, -3.0, 0.0)  # into the quay
+    assert h.footprint_clear(0.0, 0.0, 0.0, clearance=7.0)  # at the berth: 7.2 m off the quay
+    assert not h.footprint_clear(0.0, 0.0, 0.0, clearance=7.5)
+    assert not h.footprint_clear(0.0, -9.5, 0.0)  # into the quay
     assert not h.footprint_clear(0.0, 0.0, math.pi / 2)  # turned across the quay
     assert h.footprint_clear(-100.0, 300.0, 1.0, clearance=50.0)
 

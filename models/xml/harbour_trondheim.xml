@@ -18,11 +18,11 @@
     <!-- obstacle_2: ila_skansen (land), bounding circle (-445.0, -165.0) r 177.3 m -->
     <mesh name="obstacle_2" vertex="-330 -300 -3 -420 -65 -3 -560 -30 -3 -330 -300 3 -420 -65 3 -560 -30 3"/>
     <!-- obstacle_3: brattora (quay), bounding circle (20.0, -172.5) r 372.5 m -->
-    <mesh name="obstacle_3" vertex="-330 -300 -3 370 -300 -3 370 -45 -3 330 -5.5 -3 -290 -5.5 -3 -330 -45 -3 -330 -300 3 370 -300 3 370 -45 3 330 -5.5 3 -290 -5.5 3 -330 -45 3"/>
-    <!-- obstacle_4: pir1 (pier), bounding circle (-260.0, 54.5) r 67.1 m -->
-    <mesh name="obstacle_4" vertex="-290 -5.5 -3 -230 -5.5 -3 -230 114.5 -3 -290 114.5 -3 -290 -5.5 3 -230 -5.5 3 -230 114.5 3 -290 114.5 3"/>
-    <!-- obstacle_5: pir2 (pier), bounding circle (210.0, 59.5) r 71.6 m -->
-    <mesh name="obstacle_5" vertex="180 -5.5 -3 240 -5.5 -3 240 124.5 -3 180 124.5 -3 180 -5.5 3 240 -5.5 3 240 124.5 3 180 124.5 3"/>
+    <mesh name="obstacle_3" vertex="-330 -300 -3 370 -300 -3 370 -45 -3 330 -12 -3 -290 -12 -3 -330 -45 -3 -330 -300 3 370 -300 3 370 -45 3 330 -12 3 -290 -12 3 -330 -45 3"/>
+    <!-- obstacle_4: pir1 (pier), bounding circle (-260.0, 51.2) r 70.0 m -->
+    <mesh name="obstacle_4" vertex="-290 -12 -3 -230 -12 -3 -230 114.5 -3 -290 114.5 -3 -290 -12 3 -230 -12 3 -230 114.5 3 -290 114.5 3"/>
+    <!-- obstacle_5: pir2 (pier), bounding circle (210.0, 56.2) r 74.6 m -->
+    <mesh name="obstacle_5" vertex="180 -12 -3 240 -12 -3 240 124.5 -3 180 124.5 -3 180 -12 3 240 -12 3 240 124.5 3 180 124.5 3"/>
     <!-- obstacle_6: nidelva_closure (closure), bounding circle (410.0, -250.0) r 64.0 m -->
     <mesh name="obstacle_6" vertex="370 -300 -3 450 -300 -3 450 -200 -3 370 -200 -3 370 -300 3 450 -300 3 450 -200 3 370 -200 3"/>
     <!-- obstacle_7: nyhavna (quay), bounding circle (515.0, -157.5) r 156.6 m -->
@@ -55,7 +55,7 @@
       <geom name="obstacle_10" class="obstacle" type="mesh" mesh="obstacle_10"/>
       <geom name="obstacle_11" class="obstacle" type="mesh" mesh="obstacle_11"/>
       <geom name="water" type="plane" pos="50 130 0" size="750 430 10" contype="0" conaffinity="0" material="harbour_water" group="1"/>
-      <!-- berth brattorkaia: Brattørkaia main quay face (y = -5.5 m) between Pir 1 and Pir 2, bow east, quay to starboard -->
+      <!-- berth brattorkaia: Brattørkaia main quay face (y = -12 m) between Pir 1 and Pir 2, bow east, quay to starboard -->
       <site name="berth" pos="0 0 0" quat="1 0 0 0" size="2" rgba="1 0.85 0 1"/>
     </body>
   </worldbody>

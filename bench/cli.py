@@ -12,6 +12,7 @@ Subcommands (more arrive with the agents and bench issues):
 * ``explain``    the paper's figures: paths, attributions, tree path, GIF (``bench/figures.py``)
 * ``bench-env``  environment speed benchmark (``bench/bench_env.py``)
 * ``bench-lmt``  linear model tree against its peers (``bench/bench_lmt.py``)
+* ``explainers`` LMT eq. 8 against Kernel SHAP, LIME, Integrated Gradients (``bench/explainers.py``)
 """
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                        ("distill", "distil the policy into a linear model tree (dockbench distill --help)"),
                        ("matrix", "the benchmark matrix over tree settings (dockbench matrix --help)"),
                        ("benchmark", "the main job: Table I beside the paper (dockbench benchmark --help)"),
-                       ("explain", "the paper's figures (dockbench explain --help)")):
+                       ("explain", "the paper's figures (dockbench explain --help)"),
+                       ("explainers", "LMT against SHAP, LIME, IG (dockbench explainers --help)")):
         sub.add_parser(name, help=text)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
@@ -124,6 +126,7 @@ _FORWARDED = {"train": _train, "bench-lmt": _bench_lmt, "starts": _forward("benc
               "evaluate": _forward("bench.evaluate"), "distill": _forward("bench.distill"),
               "matrix": _forward("bench.matrix"), "benchmark": _forward("bench.benchmark"),
               "explain": _forward("bench.figures")}
+_FORWARDED["explainers"] = _forward("bench.explainers")
 
 
 if __name__ == "__main__":

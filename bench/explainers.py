@@ -24,8 +24,9 @@ whether they pick the same top feature. Costs are per state (all 5 outputs), mea
 the same run on one thread.
 
 Run:  python -m bench.explainers [--quick] [--policy PATH] [--tree PATH] [--out results/explain]
-      (or ``dockbench explainers ...``). Writes ``agreement.md`` + ``agreement.json`` and
-      ``attributions.npz`` (every method's attributions on its states) in ``--out``.
+      [--save-attributions] (or ``dockbench explainers ...``). Writes ``agreement.md`` +
+      ``agreement.json`` in ``--out``, and with ``--save-attributions`` ``attributions.npz``
+      (the states, the policy's and the tree's actions, every method's attributions).
 
 Tree: ``--tree``; else the main benchmark's tree for this policy
 (``results/benchmark/tree_<policy stem>_<sha256[:10]>.json``, bench/benchmark.py); else a
@@ -643,14 +644,15 @@ def report_md(res: dict, prov: dict) -> str:
         f"- IG: `captum.attr.IntegratedGradients(policy.module).attribute(x, baselines=0, target=c, "
         f"n_steps={s['ig_steps']})` (Gauss-Legendre, captum's default), the 5 outputs in one call",
         "- LMT: `tree.predict_explain_one(x, out_action, out_attr)` (eq. 8, lmt/explain.py)",
-        "- attributions of every method on its states: `attributions.npz` beside this file", "",
+        "- every method's attributions on its states: `--save-attributions` writes `attributions.npz` "
+        "beside this file (not kept in git)", "",
         "Regenerate: `" + prov["command"] + "` (the policy file's sha256 must match the one above; the "
         "rollouts of a torch policy are reproducible for the same batch size, bench/evaluate.py).", "",
     ]
     return "\n".join(md)
 
 
-def write(res: dict, out: Path, prov: dict) -> str:
+def write(res: dict, out: Path, prov: dict, save_attributions: bool = False) -> str:
     from bench._results import write_atomic, write_json
 
     md = report_md(res, prov)
@@ -658,6 +660,8 @@ def write(res: dict, out: Path, prov: dict) -> str:
             "costs": res["costs"], "agreement": res["agreement"], "checks": res["checks"], "load": res["load"]}
     write_json(out / "agreement.json", blob)
     write_atomic(out / "agreement.md", md)
+    if not save_attributions:
+        return md
     buf = io.BytesIO()
     np.savez_compressed(buf, X=res["X"].astype(np.float32), policy_actions=res["policy_actions"].astype(np.float32),
                         tree_outputs=res["tree_outputs"].astype(np.float32),
@@ -681,6 +685,8 @@ def build_parser(prog: str = "python -m bench.explainers") -> argparse.ArgumentP
     p.add_argument("--states", type=int, default=None, dest="n_states", help="states for LMT and IG (default 1000)")
     p.add_argument("--slow-states", type=int, default=None, dest="n_slow",
                    help="states for Kernel SHAP and LIME, the first of --states (default 200)")
+    p.add_argument("--save-attributions", action="store_true",
+                   help="also write attributions.npz (states, actions, every method's attributions; ~0.6 MB)")
     return p
 
 
@@ -703,9 +709,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench.explainers"
     res = run(args.policy, args.tree, s, log=lambda *a: print(*a, file=sys.stderr))
     res["load"] = [load0, os.getloadavg()[0]]
     prov = provenance([*prog.split(), *argv], seed=s.seed)
-    md = write(res, out, prov)
+    md = write(res, out, prov, save_attributions=args.save_attributions)
     print(md)
-    print(f"[explainers] wrote {out / 'agreement.md'}, agreement.json, attributions.npz", file=sys.stderr)
+    print(f"[explainers] wrote {out / 'agreement.md'}, agreement.json"
+          + (", attributions.npz" if args.save_attributions else ""), file=sys.stderr)
     return 0
 
 

@@ -507,8 +507,9 @@ def _f(v, fmt="{:.2f}"):
 
 def _ms(c: dict) -> str:
     m = c["median_ms"]
-    fmt = "{:.4f}" if m < 0.01 else "{:.3g}"
-    return f"{fmt.format(m)} [{fmt.format(c['q25_ms'])}–{fmt.format(c['q75_ms'])}]"
+    if m < 0.1:  # µs reads better than 0.00xx ms
+        return (f"{m:.4f} [{c['q25_ms']:.4f}–{c['q75_ms']:.4f}] (= {1e3 * m:.3g} µs)")
+    return f"{m:.3g} [{c['q25_ms']:.3g}–{c['q75_ms']:.3g}]"
 
 
 def _cell(c: dict) -> str:
@@ -549,6 +550,19 @@ def report_md(res: dict, prov: dict) -> str:
     detail.append(drow("LMT-IG@slow", f"LMT–IG on the SHAP/LIME states"))
     base = [drow(f"{a}-{b}", f"{a}–{b}") for a, b in BASELINE_PAIRS]
     selfc = [ag[f"{m}-{m}"]["spearman"]["median"] for m in METHODS]
+    med = {k: v["spearman"]["median"] for k, v in ag.items()}
+    reading = (f"Reading: from the same reference point x = 0, LMT and IG give ρ {_f(med['LMT-IG'])} "
+               f"(LMT against IG from the background mean: {_f(med['LMT-IG_mean'])}); SHAP, whose reference "
+               f"is the background, gives ρ {_f(med['SHAP-IG_mean'])} with IG from the background mean and "
+               f"{_f(med['SHAP-IG'])} with IG from 0.")
+    if med["LMT-IG"] > med["LMT-IG_mean"] and med["SHAP-IG_mean"] > med["SHAP-IG"]:
+        reading += (" So much of the LMT–SHAP disagreement (ρ " + _f(med["LMT-SHAP"]) + ") comes from the "
+                    "reference point (the berth vs the visited states) rather than from explaining the tree "
+                    "instead of the net.")
+    lime_best = max((o for o in METHODS if o != "LIME"), key=lambda o: med[f"{o}-LIME"] if f"{o}-LIME" in med
+                    else med[f"LIME-{o}"])
+    reading += (f" LIME agrees best with {LABEL[lime_best]} (ρ "
+                f"{_f(med.get(f'{lime_best}-LIME', med.get(f'LIME-{lime_best}')))}).")
     out_label = ", ".join(info["output_names"])
     q = {k: ch[k] for k in ("ig_completeness_abs_err", "ig_mean_completeness_abs_err", "shap_additivity_abs_err")}
     tree_src = (f"fitted here (no `--tree` given and no benchmark tree for this policy): "
@@ -594,7 +608,7 @@ def report_md(res: dict, prov: dict) -> str:
         "## Does the baseline explain the differences?", "",
         "IG again from the mean of the background states instead of x = 0 (SHAP's reference is the "
         "background too; LMT's is x = 0):", "",
-        markdown_table(detail_head, base), "",
+        markdown_table(detail_head, base), "", reading, "",
         "## Caveats", "",
         "- **LMT explains the tree, not the net.** Its attributions are exact for the tree's own output; "
         "where the tree deviates from the policy (the MAE above) it explains a different function. SHAP, "
@@ -646,8 +660,11 @@ def report_md(res: dict, prov: dict) -> str:
         "- LMT: `tree.predict_explain_one(x, out_action, out_attr)` (eq. 8, lmt/explain.py)",
         "- every method's attributions on its states: `--save-attributions` writes `attributions.npz` "
         "beside this file (not kept in git)", "",
-        "Regenerate: `" + prov["command"] + "` (the policy file's sha256 must match the one above; the "
-        "rollouts of a torch policy are reproducible for the same batch size, bench/evaluate.py).", "",
+        "Regenerate: `" + prov["regenerate"] + "` at git " + prov["git_revision"] + " (the policy file's "
+        "sha256 must match the one above; the rollouts of a torch policy are reproducible for the same batch "
+        "size, bench/evaluate.py)."
+        + (" The working tree differed from that revision in: " + ", ".join(f"`{x}`" for x in prov["dirty_files"])
+           + "." if prov.get("dirty_files") else ""), "",
     ]
     return "\n".join(md)
 
@@ -670,6 +687,18 @@ def write(res: dict, out: Path, prov: dict, save_attributions: bool = False) -> 
                         output_names=np.array(res["info"]["output_names"]))
     write_atomic(out / "attributions.npz", buf.getvalue())
     return md
+
+
+def _dirty_files() -> list[str]:
+    """Tracked files that differ from HEAD (other work in progress shares the working tree)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                             capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [ln[3:] for ln in out.splitlines() if ln.strip()]
 
 
 def build_parser(prog: str = "python -m bench.explainers") -> argparse.ArgumentParser:
@@ -708,7 +737,12 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench.explainers"
     load0 = os.getloadavg()[0]
     res = run(args.policy, args.tree, s, log=lambda *a: print(*a, file=sys.stderr))
     res["load"] = [load0, os.getloadavg()[0]]
-    prov = provenance([*prog.split(), *argv], seed=s.seed)
+    regen = ["python", "-m", "bench.explainers", *(["--quick"] if s.quick else []), "--policy", _rel(args.policy),
+             *(["--tree", _rel(args.tree)] if args.tree else []), "--seed", str(s.seed), "--starts", str(s.n_starts),
+             "--states", str(s.n_states), "--slow-states", str(s.n_slow)]
+    if args.out:
+        regen += ["--out", _rel(args.out)]
+    prov = provenance([*prog.split(), *argv], seed=s.seed, regenerate=" ".join(regen), dirty_files=_dirty_files())
     md = write(res, out, prov, save_attributions=args.save_attributions)
     print(md)
     print(f"[explainers] wrote {out / 'agreement.md'}, agreement.json"

@@ -24,7 +24,14 @@ is recorded twice. The fixed part of the spec (teacher, starts, distillation con
 match on resume; axes may grow.
 
 Backends: local spawn processes (``--workers``, default 2 = this machine's cores;
-1 runs in this process) or ``--backend ray --address ADDR`` (needs the ``ray`` package).
+1 runs in this process) or ``--backend ray`` (the ``ray`` extra, ``pip install -e '.[ray]'``):
+without ``--address`` a private local Ray instance of ``--workers`` CPUs, started and
+shut down by the run; with ``--address ADDR`` (``auto``, ``HOST:PORT``) an existing
+cluster. Either way the cells are the same ``compute_cell`` calls, recorded by this
+process only, so results and resume behave as with the local backend. Ray workers run
+one torch / numba / BLAS thread each and must import this project and read ``out`` and
+the teacher file at the same paths as this process (one machine, or a shared filesystem
+with the project installed on every node).
 
 CLI (``dockbench matrix``): ``--name N --policy P|scripted --leaves 32,64 --depth
 none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--rules
@@ -42,6 +49,7 @@ import dataclasses
 import io
 import itertools
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -416,7 +424,81 @@ def _check_backend(backend: str) -> None:
 
         if importlib.util.find_spec("ray") is None:
             raise ValueError("--backend ray needs the 'ray' package, which is not installed "
-                             "(pip install 'ray[default]'); use --backend local")
+                             "(pip install -e '.[ray]'); use --backend local")
+
+
+# Set in every Ray worker process before it imports torch / numba: one thread each, and no
+# spinning OpenMP threads (2-core machines; see ../shared/STACK.md "Threads on 2 cores").
+RAY_WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                  "NUMBA_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def _ray_cell(spec_d: dict, out: str, cell: dict) -> dict:
+    """``compute_cell`` in a Ray worker: one thread, and a clear error where ``out`` is not visible."""
+    ev._worker_init()
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
+        pass
+    if not (Path(out) / f"policy_{cell['env_id']}.npz").exists():
+        import socket
+
+        raise FileNotFoundError(f"Ray worker on {socket.gethostname()} (pid {os.getpid()}) cannot read "
+                                f"{out}/policy_{cell['env_id']}.npz: cells read the shared data and policy run "
+                                "from the matrix folder, so every node must see it at the same path")
+    return compute_cell(spec_d, out, cell)
+
+
+def _ray_env(local: bool) -> dict:
+    env = dict(RAY_WORKER_ENV)
+    if os.environ.get("MUJOCO_GL"):
+        env["MUJOCO_GL"] = os.environ["MUJOCO_GL"]
+    if local:  # this checkout first, as in this process (it also works where it is not pip-installed)
+        env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
+    return env
+
+
+RAY_OBJECT_STORE = 100 * 2**20  # bytes, for a private instance: only specs and CSV rows go through it
+
+
+def _ray_cells(todo: list[dict], spec_d: dict, out: Path, record, *, workers: int, address: str | None,
+               log) -> None:
+    """Run ``todo`` as Ray tasks (one CPU each) and ``record`` each row here as it arrives.
+
+    Ray is started here unless this process is already connected (then that instance is
+    used and left running). On any exception (a task's, or ``record``'s: a kill) the tasks
+    still pending are cancelled (queued ones dropped, running ones interrupted; their worker
+    processes are kept for the next run), so nothing runs on after the matrix stopped; their
+    cells are simply not in ``cells.csv`` and a rerun computes them.
+    """
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        if address is None:  # "local": a new private instance even where RAY_ADDRESS is set
+            ray.init(address="local", num_cpus=workers, include_dashboard=False,
+                     object_store_memory=RAY_OBJECT_STORE)
+        else:
+            ray.init(address=address)
+        log(f"ray: {'local instance' if address is None else address}, "
+            f"{ray.cluster_resources().get('CPU', 0):g} CPUs")
+    elif address is not None:
+        log(f"ray: already connected ({ray.get_runtime_context().gcs_address}); --address {address} not used")
+    remote = ray.remote(num_cpus=1, runtime_env={"env_vars": _ray_env(started and address is None)})(_ray_cell)
+    pending = []
+    try:
+        out_s = str(Path(out).resolve())
+        pending = [remote.remote(spec_d, out_s, c) for c in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            record(ray.get(ready[0]))
+    finally:
+        for ref in pending:
+            ray.cancel(ref)
+        if started:
+            ray.shutdown()
 
 
 def _executor(backend: str, workers: int):
@@ -441,6 +523,8 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     from bench._results import provenance, write_atomic, write_json
 
     _check_backend(backend)  # fail early on a missing package
+    if address is not None and backend != "ray":
+        raise ValueError(f"address is for backend 'ray', got backend {backend!r} with address {address!r}")
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     log = log or (lambda *a, **k: None)
@@ -481,14 +565,8 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
         for c in todo:
             record(compute_cell(spec_d, str(out), c))
     elif executor == "ray":
-        import ray
-
-        ray.init(address=address, ignore_reinit_error=True)
-        remote = ray.remote(compute_cell)
-        pending = [remote.remote(spec_d, str(out), c) for c in todo]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            record(ray.get(ready[0]))
+        if todo:
+            _ray_cells(todo, spec_d, out, record, workers=workers, address=address, log=log)
     else:
         import concurrent.futures as cf
 
@@ -542,9 +620,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=None)
     p.add_argument("--set", dest="distill", action="append", default=None, metavar="KEY=VALUE",
                    help="DistillConfig override for the data collection (repeatable), e.g. n_random=20000")
-    p.add_argument("--workers", type=int, default=2, help="local processes (default 2; 1 = in this process)")
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2; 1 = in this process); "
+                   "with --backend ray and no --address, the CPUs of the local Ray instance")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray)")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray; 'auto' = the "
+                   "cluster started by `ray start` here; default: a private local instance)")
     p.add_argument("--root", default=None, help=f"parent directory (default {DEFAULT_DIR})")
     args = p.parse_args(argv)
     d = json.loads(Path(args.spec).read_text()) if args.spec else {}

@@ -42,7 +42,8 @@ class EnvConfig:
     task: dict = field(default_factory=lambda: {"c_proximity": 0.01})
     # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth point.
     shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.1, "k_heading": 1.0,
-                                                   "k_speed": 0.5, "length": 20.0})
+                                                   "k_speed": 0.5, "length": 20.0,
+                                                   "k_near": 0.4, "near_length": 15.0})
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
@@ -55,6 +56,11 @@ class EnvConfig:
     # curriculum_frames; 0 disables it.
     curriculum_frames: int = 2_000_000
     curriculum_start_distance: float = 80.0
+    # Near starts: this share of the vessels always starts within near_start_distance of the
+    # berth (the env's min_start_distance, 30 m, still applies), so that the last tens of metres
+    # (slow down, align, stop in the 3 m box) keep being practised in short episodes.
+    near_start_fraction: float = 0.25
+    near_start_distance: float = 60.0  # m
 
 
 @dataclass
@@ -151,6 +157,8 @@ class TrainConfig:
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")
         need(c.env.curriculum_start_distance > 0, "env.curriculum_start_distance", "> 0 m")
+        need(0 <= c.env.near_start_fraction <= 1, "env.near_start_fraction", "[0, 1]")
+        need(c.env.near_start_distance > 0, "env.near_start_distance", "> 0 m")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")

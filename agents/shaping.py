@@ -8,6 +8,7 @@ parallel approach; these terms reward exactly that, without changing which
 outcome counts as docked:
 
     Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
+           - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near))
     r'   = r + scale · (Φ(s') - Φ(s))        (Ng et al. 1999 with γ = 1)
 
 with ``d_t`` the distance from the CG to a target ``offset`` metres from the
@@ -16,6 +17,11 @@ heading error and U = |(u, v)| the speed, all read from the observation
 (paper eq. 2: the berth in the body frame is (x̃, ỹ), the berth frame's +y axis in
 the body frame is (-sin ψ̃, cos ψ̃)). Over an episode the terms sum to
 Φ(s_T) - Φ(s_0), so they cannot be farmed by circling.
+
+The last term pulls k_near per metre at the berth, fading beyond ℓ_near: without it
+the pull of the final metres (0.1-0.2 /m at 0.1-0.3 m/s, ~0.005 per step) was lost in
+the critic's noise and the deterministic policy parked 10-15 m off the berth (run
+s2-a-seed11 at 1.2 M frames).
 
 Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
 is already aligned and slow they pull *away* from the berth by up to
@@ -43,11 +49,13 @@ class ShapingParams:
     k_heading: float = 0.0
     k_speed: float = 0.0  # 1/(m/s)
     length: float = 20.0  # m
+    k_near: float = 0.0  # 1/m at the berth
+    near_length: float = 15.0  # m
     scale: float = 1.0
 
     @property
     def active(self) -> bool:
-        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed))
+        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near))
 
 
 def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
@@ -58,6 +66,8 @@ def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
     d = torch.hypot(tx, ty)
     near = torch.exp(-d / p.length)
     phi = -p.k_dist * d - (p.k_heading * psi.abs() / torch.pi + p.k_speed * torch.hypot(u, v)) * near
+    if p.k_near:
+        phi = phi - p.k_near * p.near_length * (1.0 - torch.exp(-d / p.near_length))
     return phi.unsqueeze(-1)
 
 

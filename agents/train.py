@@ -76,6 +76,17 @@ def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
     return cfg.env.curriculum_start_distance + frac * (full - cfg.env.curriculum_start_distance)
 
 
+def start_distances(cfg: TrainConfig, frames: int) -> np.ndarray:
+    """Per-vessel max start distance: the curriculum's, except that the first
+    ``near_start_fraction`` of the vessels always start within ``near_start_distance``
+    (the final approach keeps being practised once the curriculum has moved out)."""
+    n = cfg.env.num_envs
+    out = np.full(n, curriculum_distance(cfg, frames))
+    k = int(round(cfg.env.near_start_fraction * n))
+    out[:k] = min(cfg.env.near_start_distance, out[0])
+    return out
+
+
 class Trainer:
     """Everything of one run; ``run()`` trains to ``collector.total_frames``."""
 
@@ -155,7 +166,7 @@ class Trainer:
             self.wall_prev = float(resume_payload.get("wall_s", 0.0))
             self.history = list(resume_payload.get("history", []))
             self.best_score = float(resume_payload.get("best_score", -math.inf))
-            self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+            self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
             set_rng_state(self.base_env, resume_payload["rng"])
             self.collector.reset()  # what the uninterrupted run did right after writing this checkpoint
 
@@ -316,7 +327,7 @@ class Trainer:
         fpb = cfg.collector.frames_per_batch
         last = {}
         try:
-            self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+            self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
             t_prev = time.perf_counter()
             for batch in self.collector:
                 t_got = time.perf_counter()
@@ -346,7 +357,7 @@ class Trainer:
                 if last:
                     post.update(succ=f"{last['success']:.2f}", crash=f"{last['crash']:.2f}")
                 bar.set_postfix(post)
-                self.base_env.set_max_start_distance(curriculum_distance(cfg, self.frames))
+                self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
                 ckpt_due = self.frames // cfg.checkpoint.every_frames > (self.frames - fpb) // cfg.checkpoint.every_frames
                 if ckpt_due or done:
                     ckpt_lib.save_checkpoint(self.run_dir, self.payload(episodes_cut=True), keep=cfg.checkpoint.keep)

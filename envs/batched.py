@@ -107,8 +107,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             hulls = np.flatnonzero(mask[sl])
             if hulls.size:
                 glob = hulls + sl.start
-                ep.reset(hulls, [self._rngs[h] for h in glob],
-                         None if starts is None else [starts[h] for h in glob])
+                self._reset_chunk(ep, hulls, glob, None if starts is None else [starts[h] for h in glob])
             obs[sl] = ep.sim.observe()["obs"]
         self._needs_reset[mask] = False
         info = {"start": self.starts, "_start": mask.copy()}
@@ -124,13 +123,35 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         """(N,) control steps taken in each vessel's current episode."""
         return np.concatenate([ep.steps for ep in self.chunks])
 
-    def set_max_start_distance(self, metres: float) -> None:
-        """Curriculum hook: later random starts lie at most ``metres`` from the berth (≥ min + 1 m)."""
-        if not np.isfinite(metres) or metres <= 0:
+    def set_max_start_distance(self, metres) -> None:
+        """Curriculum hook: later random starts lie at most ``metres`` from the berth (≥ min + 1 m).
+
+        ``metres`` is one distance for every vessel or an (N,) array, one per vessel
+        (e.g. a share of the vessels keeps practising short approaches).
+        """
+        m = np.broadcast_to(np.asarray(metres, dtype=np.float64), (self.num_envs,)).copy() \
+            if np.ndim(metres) == 0 else np.asarray(metres, dtype=np.float64)
+        if m.shape != (self.num_envs,):
+            raise ValueError(f"max start distance must be a number or an array of shape ({self.num_envs},), "
+                             f"got shape {m.shape}")
+        if not (np.all(np.isfinite(m)) and np.all(m > 0)):
             raise ValueError(f"max start distance must be finite and > 0 m, got {metres!r}")
-        for ep in self.chunks:
-            lo = ep.start_kwargs["min_distance"]
-            ep.start_kwargs["max_distance"] = float(max(metres, lo + 1.0))
+        self._max_start = m
+
+    def _reset_chunk(self, ep, hulls: np.ndarray, glob: np.ndarray, starts=None):
+        """Reset ``hulls`` (chunk-local; global ``glob``) of one chunk, drawing random starts
+        within each vessel's max start distance (set_max_start_distance)."""
+        limits = getattr(self, "_max_start", None)
+        if limits is None or starts is not None and all(s is not None for s in starts):
+            return ep.reset(hulls, [self._rngs[h] for h in glob], starts)
+        lo = ep.start_kwargs["min_distance"]
+        sensed = None
+        for value in np.unique(limits[glob]):
+            pick = limits[glob] == value
+            ep.start_kwargs["max_distance"] = float(max(value, lo + 1.0))
+            sensed = ep.reset(hulls[pick], [self._rngs[h] for h in glob[pick]],
+                              None if starts is None else [s for s, k in zip(starts, pick) if k])
+        return sensed
 
     def poses(self) -> np.ndarray:
         """(N, 3) world pose [x, y, psi] of each vessel."""
@@ -141,7 +162,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         for sl, ep in zip(self.slices, self.chunks):
             sel = glob[(glob >= sl.start) & (glob < sl.stop)]
             if sel.size:
-                sensed = ep.reset(sel - sl.start, [self._rngs[h] for h in sel])
+                sensed = self._reset_chunk(ep, sel - sl.start, sel)
                 obs[sel] = sensed["obs"][sel - sl.start]
 
     def step(self, actions):

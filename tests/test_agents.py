@@ -183,6 +183,36 @@ def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     assert potential(torch.tensor([[0.0, -1.5, 0.5, 1.0, 0, 0, 0, 0, 0]]), p).item() < 0
 
 
+def test_near_field_potential_term():
+    """k_near adds -k_near·ℓ·(1 - exp(-d/ℓ)): slope k_near at the berth, the same total for far points."""
+    from agents.shaping import ShapingParams, potential
+
+    p = ShapingParams(k_near=0.4, near_length=15.0)
+    at = lambda d: potential(torch.tensor([[0.0, -float(d), 0, 0, 0, 0, 0, 0, 0]], dtype=torch.float64), p).item()  # noqa: E731
+    assert at(0.0) == 0.0
+    assert (at(0.0) - at(0.1)) / 0.1 == pytest.approx(0.4, rel=1e-2)
+    assert at(1e4) == pytest.approx(-0.4 * 15.0)
+    assert at(40.0) - at(41.0) < 0.1 * (at(0.0) - at(1.0))  # fades beyond ℓ_near
+    assert ShapingParams(k_near=0.4).active and not ShapingParams().active
+
+
+def test_start_distances_keep_a_share_of_near_starts():
+    from agents.config import TrainConfig
+    from agents.train import curriculum_distance, start_distances
+
+    cfg = TrainConfig()
+    cfg.env.num_envs, cfg.env.near_start_fraction, cfg.env.near_start_distance = 8, 0.25, 60.0
+    late = start_distances(cfg, 10 * cfg.env.curriculum_frames)
+    assert late.tolist() == [60.0, 60.0] + [400.0] * 6
+    early = start_distances(cfg, 0)
+    assert early.tolist() == [60.0] * 2 + [curriculum_distance(cfg, 0)] * 6 == [60.0] * 2 + [80.0] * 6
+    cfg.env.near_start_fraction = 0.0
+    assert (start_distances(cfg, 0) == 80.0).all()
+    cfg.env.near_start_fraction = 1.5
+    with pytest.raises(ValueError, match="near_start_fraction"):
+        cfg.validate()
+
+
 def test_draw_starts_rule_and_evaluator_outcomes():
     """Start k is the single env's reset(seed + k); the evaluator records each vessel's first outcome."""
     from agents.evaluate import Evaluator, draw_starts

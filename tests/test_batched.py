@@ -119,3 +119,27 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match="reset_mask"):
         vec.reset(options={"reset_mask": np.array([1, 0])})
     vec.close()
+
+
+def test_per_vessel_max_start_distance():
+    """An (N,) max start distance holds per vessel, on explicit and automatic resets, and a
+    vessel's draws do not depend on the other vessels' limits (each has its own generator)."""
+    vec = AsvDockingVectorEnv(6, autoreset_mode=AutoresetMode.DISABLED, hulls_per_model=4)
+    limits = np.array([40.0, 400.0, 40.0, 400.0, 400.0, 40.0])
+    vec.set_max_start_distance(limits)
+    for seed in range(5):
+        _, info = vec.reset(seed=seed)
+        d = np.hypot(info["start"][:, 0], info["start"][:, 1])  # the berth is the origin
+        assert np.all(d <= limits + 1e-9) and np.all(d >= 30.0 - 1e-9)
+    far = np.hypot(*vec.reset(seed=11)[1]["start"][:, :2].T)
+    assert far[limits == 400.0].max() > 40.0  # the far vessels do use their range
+    ref = AsvDockingVectorEnv(6, autoreset_mode=AutoresetMode.DISABLED, hulls_per_model=4)
+    ref.set_max_start_distance(40.0)
+    np.testing.assert_array_equal(ref.reset(seed=11)[1]["start"][limits == 40.0],
+                                  vec.reset(seed=11)[1]["start"][limits == 40.0])
+    with pytest.raises(ValueError, match="shape"):
+        vec.set_max_start_distance(np.ones(3) * 100.0)
+    with pytest.raises(ValueError, match="> 0"):
+        vec.set_max_start_distance(np.array([100.0, 100.0, np.nan, 100.0, 100.0, 100.0]))
+    vec.close()
+    ref.close()

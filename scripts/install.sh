@@ -18,5 +18,6 @@ PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch==2.13.0 is pinned in pyproject.toml: pip takes the local CPU wheel.
-.venv/bin/python -m pip install -q -e ".[dev,bench]"
+# The ray extra lets the tests run the matrix on a local Ray instance (~20 s more to install).
+.venv/bin/python -m pip install -q -e ".[dev,bench,ray]"
 echo "dockbench installed in .venv"

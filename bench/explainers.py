@@ -261,7 +261,8 @@ def shap_attributions(fn, background: np.ndarray, X: np.ndarray, *, k_means: int
         warnings.simplefilter("ignore")
         res, t = _timed(one, list(np.asarray(X, dtype=np.float64)))
     ev = np.asarray(expl.expected_value, dtype=np.float64).reshape(-1)
-    return np.stack(res), t, ev, {"coalitions_evaluated": int(expl.nsamples),
+    # shap drops features equal in x and every background row (here l): M counts the others
+    return np.stack(res), t, ev, {"coalitions_evaluated": int(expl.nsamples), "features_varied": int(expl.M),
                                   "all_coalitions": int(expl.nsamples) >= int(expl.max_samples)}
 
 
@@ -625,16 +626,25 @@ def report_md(res: dict, prov: dict) -> str:
         "- **Signs.** Only |attributions| are ranked. The signs mean different things: eq. 8 and IG give "
         "the direction from x = 0, SHAP from the background's mean output, LIME (discretised) whether being "
         "in x's quartile raises the output.",
+        "- **Features.** "
+        + (f"{', '.join(st['constant_features'])} is constant (0) in every explained and background state, so "
+           "every method gives it 0 (LIME up to noise); it is left out of the main ρ, which would otherwise "
+           "count an agreement on it (the 'all 9 features' column keeps it). "
+           if st["constant_features"] else "")
+        + "Features keep their own units (m, rad, m/s, rad/s); every method's number is in output terms "
+        "(coefficient × value, or output differences), not a raw slope, so no feature is favoured by its unit.",
         "- **Sampling.** Kernel SHAP "
-        + ("enumerates all 2⁹ − 2 coalitions here (exact for its background); "
+        + (f"enumerates all {info['shap']['coalitions_evaluated']} = 2^{info['shap']['features_varied']} − 2 "
+           f"coalitions of the features that vary (exact for its background); "
            if info["shap"]["all_coalitions"] else
-           f"samples {info['shap']['coalitions_evaluated']} of the 2⁹ − 2 coalitions (sampling noise); ")
+           f"samples {info['shap']['coalitions_evaluated']} of the 2^{info['shap']['features_varied']} − 2 "
+           "coalitions (sampling noise); ")
         + f"LIME draws {s['lime_num_samples']} samples per output and call, so its weights carry sampling "
         f"noise; IG uses captum's Gauss-Legendre rule with {s['ig_steps']} points (completeness error below).",
         "- **States.** States are drawn uniformly from the visited ones, so long episodes (timeouts) weigh "
         f"more than short ones. The policy's outputs are saturated (|a| > 0.999) in "
-        f"{100 * ch['policy_saturated_fraction']:.0f} % of the (state, output) cells, where the net is flat "
-        "and gradient-based and perturbation-based methods see little variation.",
+        f"{100 * ch['policy_saturated_fraction']:.1f} % of the (state, output) cells (where saturated, the "
+        "net is flat there and gradients and small perturbations see little).",
         "- **Cost.** LMT's number is one `predict_explain_one` call (tree output and eq. 8 for all 5 outputs, "
         "timer overhead included); IG is one captum call for all 5 outputs; Kernel SHAP one `shap_values` call "
         "for all 5; LIME five `explain_instance` calls (regression mode explains one output per call).",

@@ -83,6 +83,7 @@ class Settings:
     shap_kmeans: int = 10
     shap_nsamples: int | str = "auto"  # 9 features: capped at 2^9 - 2 = 510 (every coalition)
     lime_num_samples: int = 5000
+    lime_repeat: int = 50  # LIME again with another seed on the first of its states: its noise ceiling
     ig_steps: int = 50
     fit_leaves: int = 681  # only used when a tree is fitted here
     fit_min_samples_leaf: int = 50
@@ -95,10 +96,13 @@ class Settings:
             s.n_starts, s.max_episode_steps, s.batch = 6, 60, 6
             s.n_states, s.n_slow, s.background = 12, 4, 200
             s.shap_kmeans, s.shap_nsamples, s.lime_num_samples, s.ig_steps = 4, 100, 300, 16
+            s.lime_repeat = 2
             s.fit_leaves, s.fit_min_samples_leaf = 6, 20
         for k, v in kw.items():
             if v is not None:
                 setattr(s, k, v)
+        if "lime_repeat" not in kw and isinstance(s.n_slow, int):
+            s.lime_repeat = min(s.lime_repeat, max(s.n_slow, 0))
         s.check()
         return s
 
@@ -113,6 +117,8 @@ class Settings:
             need(isinstance(v, (int, np.integer)) and v >= 1, f"{name} must be an integer >= 1, got {v!r}")
         need(self.n_slow <= self.n_states,
              f"n_slow (SHAP/LIME states) must be in [1, n_states={self.n_states}], got {self.n_slow}")
+        need(isinstance(self.lime_repeat, (int, np.integer)) and 0 <= self.lime_repeat <= self.n_slow,
+             f"lime_repeat must be an integer in [0, n_slow={self.n_slow}], got {self.lime_repeat!r}")
         need(self.shap_kmeans <= self.background,
              f"shap_kmeans must be in [1, background={self.background}], got {self.shap_kmeans}")
         need(self.shap_nsamples == "auto" or (isinstance(self.shap_nsamples, int) and self.shap_nsamples >= 2),
@@ -445,6 +451,9 @@ def run(policy_path: str | Path, tree_path: str | Path | None, s: Settings, log=
         log(f"[explainers] LIME on {len(Xs)} states")
         att["LIME"], t_lime = lime_attributions(f, bg, Xs, num_samples=s.lime_num_samples, seed=s.seed,
                                                 feature_names=list(OBS_NAMES))
+        if s.lime_repeat:
+            att["LIME_seed2"], _ = lime_attributions(f, bg, Xs[: s.lime_repeat], num_samples=s.lime_num_samples,
+                                                     seed=s.seed + 1, feature_names=list(OBS_NAMES))
         t_fwd = forward_cost(policy, X[: min(len(X), 1000)])
 
     # features that vary among the explained states and background (l, contact, is 0 in every
@@ -458,6 +467,9 @@ def run(policy_path: str | Path, tree_path: str | Path | None, s: Settings, log=
         n = n_slow if {"SHAP", "LIME"} & {a, b} else len(X)
         cells[f"{a}-{b}"] = {"a": a, "b": b, "states": n,
                              **compare(att[a][:n], att[b][:n], varying, allf)}
+    if s.lime_repeat:
+        cells["LIME-LIME_seed2"] = {"a": "LIME", "b": "LIME_seed2", "states": s.lime_repeat,
+                                    **compare(att["LIME"][: s.lime_repeat], att["LIME_seed2"], varying, allf)}
     # LMT–IG also on the slow subsample, so every pair can be read on the same states
     cells["LMT-IG@slow"] = {"a": "LMT", "b": "IG", "states": n_slow,
                             **compare(att["LMT"][:n_slow], att["IG"][:n_slow], varying, allf)}
@@ -605,7 +617,12 @@ def report_md(res: dict, prov: dict) -> str:
         markdown_table(head, rows), "",
         "## Pairwise detail", "",
         markdown_table(detail_head, detail), "",
-        f"A method against itself: ρ = {', '.join(_f(v, '{:.3f}') for v in selfc)} ({', '.join(METHODS)}).", "",
+        f"A method against itself: ρ = {', '.join(_f(v, '{:.3f}') for v in selfc)} ({', '.join(METHODS)})."
+        + (f" LIME against LIME with another seed (its sampling noise, a ceiling for any pair with LIME) on "
+           f"{ag['LIME-LIME_seed2']['states']} states: ρ {_f(ag['LIME-LIME_seed2']['spearman']['median'])} "
+           f"[{_f(ag['LIME-LIME_seed2']['spearman']['q25'])}, {_f(ag['LIME-LIME_seed2']['spearman']['q75'])}], "
+           f"top-1 {_f(100 * (ag['LIME-LIME_seed2']['top1_agree'] or 0), '{:.0f} %')}."
+           if "LIME-LIME_seed2" in ag else ""), "",
         "## Does the baseline explain the differences?", "",
         "IG again from the mean of the background states instead of x = 0 (SHAP's reference is the "
         "background too; LMT's is x = 0):", "",

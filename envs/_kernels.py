@@ -4,6 +4,14 @@ The nearest-obstacle query calls MuJoCo's own C ``mj_geomDistance`` through
 ctypes from inside numba, so no Python runs per hull or per obstacle: the
 Python loop cost ~18 µs a hull, this ~1-2 µs. The result is MuJoCo's
 distance, exactly (tests compare it against ``mujoco.mj_geomDistance``).
+
+``control_step`` does a whole control step the same way (commands, the
+physics substeps with the hydrodynamic forces between MuJoCo's C
+``mj_step1``/``mj_step2``, sensing, task), the same calls in the same order
+as the Python path, so the same trajectory to the bit (tests/test_kernels.py).
+Functions that hold ctypes pointers are not cached by numba (compiled once per
+process, ~1-2 s; caching would also miss edits to the task and hydrodynamics
+kernels they inline, which live in other files).
 """
 
 from __future__ import annotations
@@ -158,3 +166,208 @@ if AVAILABLE:
                 thrusters[i, j] = act[thrust_actadr[i, j]] * thrust_scale[i, j]
             for j in range(2):
                 thrusters[i, 3 + j] = qpos[az_qpos_adr[i, j]]
+
+
+# ------------------------------------------------------------ the whole control step, compiled
+# Per substep, the Python path (``HarbourSimulation.step_python``) pays ~5 µs of binding and
+# callback dispatch around ~5 µs of MuJoCo: mj_step1, mj_fwdActuation and the hydrodynamic
+# forces, mj_step2, a look at ncon. ``control_step`` below runs the same calls in the same
+# order from numba, calling MuJoCo's C functions with the raw mjModel*/mjData* pointers, and
+# reads the few mjData/mjModel fields it needs (ncon, the contact array, opt.disableflags) at
+# offsets taken from ``mujoco.introspect`` and checked against the bindings on a live model.
+
+_SCALAR_CTYPES = {"int": ctypes.c_int, "mjtNum": ctypes.c_double, "mjtBool": ctypes.c_bool,
+                  "mjtByte": ctypes.c_ubyte, "mjtSize": ctypes.c_int64, "size_t": ctypes.c_size_t,
+                  "uintptr_t": ctypes.c_size_t, "uint64_t": ctypes.c_uint64, "float": ctypes.c_float,
+                  "char": ctypes.c_char}
+
+
+def _ctype(t, structs):
+    """ctypes type of an introspect type (pointers opaque); KeyError for anything unknown."""
+    kind = type(t).__name__
+    if kind == "PointerType":
+        return ctypes.c_void_p
+    if kind == "ArrayType":
+        count = 1
+        for e in t.extents:
+            count *= int(e)
+        return _ctype(t.inner_type, structs) * count
+    if kind == "AnonymousStructDecl":
+        return _cstruct("anonymous", t.fields, structs)
+    if kind == "ValueType":
+        if t.name in _SCALAR_CTYPES:
+            return _SCALAR_CTYPES[t.name]
+        if t.name in structs:
+            return _cstruct(t.name, structs[t.name].fields, structs)
+    raise KeyError(f"no ctypes equivalent for {t!r}")
+
+
+def _cstruct(name, fields, structs):
+    for f in fields:
+        if type(f).__name__ != "StructFieldDecl":
+            raise KeyError(f"{name}: unsupported member {f!r}")
+    return type(name, (ctypes.Structure,), {"_fields_": [(f.name, _ctype(f.type, structs)) for f in fields]})
+
+
+def _struct_layout():
+    """Byte offsets [ncon, contact, sizeof(mjContact), mjContact.geom, opt.disableflags] (int64), or None.
+
+    Built from ``mujoco.introspect`` (the headers of the installed MuJoCo) and accepted only
+    if it reads the same values as the bindings on a live model with contacts.
+    """
+    try:
+        from mujoco.introspect import structs as _intro
+
+        S = _intro.STRUCTS
+        Data, Model, Contact = (_cstruct(k, S[k].fields, S) for k in ("mjData", "mjModel", "mjContact"))
+        Option = _cstruct("mjOption", S["mjOption"].fields, S)
+        off = np.array([Data.ncon.offset, Data.contact.offset, ctypes.sizeof(Contact), Contact.geom.offset,
+                        Model.opt.offset + Option.disableflags.offset], dtype=np.int64)
+        m = mujoco.MjModel.from_xml_string(
+            '<mujoco><option timestep="0.0123"/><worldbody><geom type="box" size="1 1 1"/>'
+            '<body><freejoint/><geom type="box" size="1 1 1" pos="0 0 1.5"/></body></worldbody></mujoco>')
+        m.opt.disableflags = 1 << 9
+        d = mujoco.MjData(m)
+        d.time = 1.25
+        mujoco.mj_forward(m, d)
+        at = lambda ct, addr: ct.from_address(int(addr)).value  # noqa: E731
+        ok = (d.ncon > 0 and at(ctypes.c_int, d._address + off[0]) == d.ncon
+              and at(ctypes.c_double, d._address + Data.time.offset) == d.time
+              and at(ctypes.c_void_p, d._address + Data.qpos.offset) == d.qpos.ctypes.data
+              and at(ctypes.c_void_p, d._address + off[1]) + off[3] == d.contact.geom.ctypes.data
+              and d.contact.geom.strides == (int(off[2]), 4)
+              and at(ctypes.c_int, m._address + off[4]) == m.opt.disableflags
+              and at(ctypes.c_double, m._address + Model.opt.offset + Option.timestep.offset) == m.opt.timestep
+              and at(ctypes.c_int64, m._address + Model.nq.offset) == m.nq)
+        return off if ok else None
+    except Exception:  # any mismatch: the Python path stays in use
+        return None
+
+
+def _load_mj(name):
+    folder = os.path.dirname(mujoco.__file__)
+    for path in sorted(glob.glob(os.path.join(folder, "libmujoco.so*"))) + sorted(
+            glob.glob(os.path.join(folder, "libmujoco*.dylib"))):
+        try:
+            fn = getattr(ctypes.CDLL(path), name)
+        except (OSError, AttributeError):
+            continue
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        return fn
+    return None
+
+
+LAYOUT = _struct_layout() if AVAILABLE else None
+_mj = {k: _load_mj(k) for k in ("mj_step1", "mj_step2", "mj_fwdActuation", "mj_kinematics", "mj_collision")}
+STEP_AVAILABLE = LAYOUT is not None and all(fn is not None for fn in _mj.values())
+
+if STEP_AVAILABLE:
+    from numba import types as _nbtypes
+    from numba.extending import intrinsic as _intrinsic
+
+    from . import task as _task
+    from .hydrodynamics import _hull_forces
+
+    @_intrinsic
+    def _load_i32(typingctx, addr):
+        """The int32 at byte address ``addr``."""
+        def codegen(context, builder, sig, args):
+            return builder.load(builder.inttoptr(args[0], context.get_value_type(_nbtypes.int32).as_pointer()))
+        return _nbtypes.int32(addr), codegen
+
+    @_intrinsic
+    def _load_i64(typingctx, addr):
+        """The int64 at byte address ``addr`` (a pointer field)."""
+        def codegen(context, builder, sig, args):
+            return builder.load(builder.inttoptr(args[0], context.get_value_type(_nbtypes.int64).as_pointer()))
+        return _nbtypes.int64(addr), codegen
+
+    @_intrinsic
+    def _store_i32(typingctx, addr, value):
+        """Write int32 ``value`` at byte address ``addr``."""
+        def codegen(context, builder, sig, args):
+            v = context.cast(builder, args[1], sig.args[1], _nbtypes.int32)
+            builder.store(v, builder.inttoptr(args[0], context.get_value_type(_nbtypes.int32).as_pointer()))
+            return context.get_dummy_value()
+        return _nbtypes.void(addr, value), codegen
+
+    _step1, _step2, _fwd_actuation, _kinematics, _collision = (
+        _mj[k] for k in ("mj_step1", "mj_step2", "mj_fwdActuation", "mj_kinematics", "mj_collision"))
+    _DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+    @numba.njit(cache=False, nogil=True)
+    def _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact):
+        """contact[h] = True for every hull h touching an obstacle in d->contact (``HarbourSimulation._mark_contacts``)."""
+        ncon = _load_i32(data_addr + layout[0])
+        if ncon == 0:
+            return
+        base = _load_i64(data_addr + layout[1]) + layout[3]
+        for c in range(ncon):
+            g1 = _load_i32(base + c * layout[2])
+            g2 = _load_i32(base + c * layout[2] + 4)
+            h1, h2 = geom_hull[g1], geom_hull[g2]
+            if geom_is_obstacle[g2] and h1 >= 0:
+                contact[h1] = True
+            if geom_is_obstacle[g1] and h2 >= 0:
+                contact[h2] = True
+
+    @numba.njit(cache=False, nogil=True)
+    def physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, qpos, qvel, qfrc_actuator,
+                     qfrc_applied, qfrc_passive, psi_adr, dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
+                     geom_is_obstacle, obstacle_distance, contact):
+        """``frame_skip`` substeps (mj_step1, mj_fwdActuation, hydrodynamic forces, mj_step2), then
+        mj_kinematics + mj_collision: ``HarbourSimulation.step_python``, call for call.
+
+        Contacts are skipped in the substeps (opt.disableflags) when every hull was farther than
+        ``contact_margin`` from all obstacles at the last observation; ``contact`` marks hulls that
+        touched an obstacle in any substep or the refreshed state.
+        """
+        contact[:] = False
+        far = True
+        for i in range(obstacle_distance.shape[0]):
+            if not obstacle_distance[i] > contact_margin:
+                far = False
+        flags = model_addr + layout[4]
+        if far:
+            _store_i32(flags, _load_i32(flags) | _DSBL_CONTACT)
+        for _ in range(frame_skip):
+            _step1(model_addr, data_addr)
+            _fwd_actuation(model_addr, data_addr)  # qfrc_actuator of the current state (as the callback)
+            _hull_forces(qpos, qvel, qfrc_actuator, qfrc_applied, qfrc_passive, psi_adr, dof_adr, cur, wind,
+                         wind_on, coef, K, L)
+            _step2(model_addr, data_addr)
+            _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
+        if far:
+            _store_i32(flags, _load_i32(flags) & ~_DSBL_CONTACT)
+        _kinematics(model_addr, data_addr)
+        _collision(model_addr, data_addr)
+        _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
+
+    @numba.njit(cache=False, nogil=True)
+    def control_step(actions, done, commands,
+                     model_addr, data_addr, layout, frame_skip, contact_margin, control_dt, slew_rate, qpos, qvel,
+                     act, ctrl, qfrc_actuator, qfrc_applied, qfrc_passive, geom_xpos, command_high, command_low,
+                     thrust_act, thrust_scale, slew_act, slew_actadr, psi_adr, dof_adr, cur, wind, wind_on, coef, K,
+                     L, geom_hull, geom_is_obstacle, hull_geoms, obstacle_geoms, obstacle_centre, obstacle_radius,
+                     hull_radius, sensor_range, fromto, qpos_adr, sim_dof_adr, az_qpos_adr, thrust_actadr, berth,
+                     contact, d_o, p_o, obs, pose, nu, berth_distance, speed, thrusters,
+                     task_params, bounds, max_steps, steps, prev_d, terms, outcome, left_area, terminated, truncated,
+                     reward):
+        """One control step of n hulls, call for call the Python path of ``DockingEpisodes.step``:
+        commands, ``physics_step``, sensing, step counters, task (reward, outcome), episode ends."""
+        apply_commands(actions, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
+                       slew_actadr, control_dt, slew_rate, commands)
+        physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, qpos, qvel, qfrc_actuator,
+                     qfrc_applied, qfrc_passive, psi_adr, dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
+                     geom_is_obstacle, d_o, contact)
+        for i in range(steps.shape[0]):
+            steps[i] += 1
+        sense(model_addr, data_addr, hull_geoms, geom_xpos, obstacle_geoms, obstacle_centre, obstacle_radius,
+              hull_radius, sensor_range, fromto, qpos, qvel, act, qpos_adr, sim_dof_adr, az_qpos_adr, thrust_actadr,
+              thrust_scale, berth, contact, d_o, p_o, obs, pose, nu, berth_distance, speed, thrusters)
+        _task.step_kernel(task_params, bounds, max_steps, steps, prev_d, berth_distance, obs[:, 2], speed, d_o,
+                          actions, contact, pose, terms, outcome, left_area, terminated, truncated, reward)
+        for i in range(steps.shape[0]):
+            prev_d[i] = berth_distance[i]
+            done[i] = done[i] or terminated[i] or truncated[i]

@@ -14,6 +14,7 @@ import numba
 
 import numpy as np
 
+from . import _kernels
 from . import task as task_lib
 from .simulation import HarbourSimulation
 
@@ -200,11 +201,34 @@ class DockingEpisodes:
 
         Hulls whose episode has ended are held at rest in place (zero command)
         until they are reset; their results must be ignored by the caller.
+        One compiled call where available (``_kernels.control_step``), else ``step_python``:
+        the same operations in the same order, the same results to the bit (tests/test_kernels.py).
         """
+        if not _kernels.STEP_AVAILABLE:
+            return self.step_python(actions)
+        n = self.sim.n
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        commands = np.empty((n, 5))
+        terms = np.empty((n, len(task_lib.REWARD_TERMS)))
+        outcome = np.empty(n, dtype=np.int8)
+        left_area = np.empty(n, dtype=bool)
+        terminated = np.empty(n, dtype=bool)
+        truncated = np.empty(n, dtype=bool)
+        reward = np.empty(n)
+        _kernels.control_step(actions, self.done, commands, *self.sim.control_args, self.task.params, self.bounds,
+                              self.max_episode_steps, self.steps, self.prev_distance, terms, outcome, left_area,
+                              terminated, truncated, reward)
+        sensed = self.sim._sensed
+        return StepResult(sensed["obs"].copy(), reward, terminated, truncated, terms, outcome, left_area,
+                          sensed["berth_distance"].copy(), commands, sensed["thrusters"].copy(),
+                          sensed["pose"].copy(), self.steps.copy())
+
+    def step_python(self, actions: np.ndarray):
+        """Reference for ``step``: one call per stage through the Python methods of the simulation."""
         sim, task = self.sim, self.task
         n = sim.n
         commands = sim.command_actions(np.ascontiguousarray(actions, dtype=np.float64), self.done)
-        sim.step()
+        sim.step_python()
         self.steps += 1
         sensed = sim.observe()
         d = sensed["berth_distance"]

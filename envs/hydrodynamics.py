@@ -48,7 +48,14 @@ as if the contact force were absent (the hull then has mass 819 t instead of
 sway-yaw |λ| = 0.06) but lags a step on every thrust change and depends on
 the call history.
 
-Two ways to apply it (same arithmetic, same trajectories, tested):
+Three ways to apply it (same arithmetic, same trajectories, tested):
+
+* the envs' compiled control step (``_kernels.physics_step``, see
+  ``simulation``): calls ``_hull_forces`` (the N-hull kernel below) between
+  MuJoCo's C ``mj_step1`` and ``mj_step2`` from numba, after
+  ``mj_fwdActuation``, exactly as ``callback`` does. It holds this applier's
+  ``_cur``, ``_wind``, ``_wind_on`` and ``_coef`` arrays, so
+  ``set_disturbance`` updates them in place.
 
 * ``applier.step(data, nstep)``: ``mj_step1``, add the forces to
   ``qfrc_passive``, ``mj_step2`` (identical to ``mj_step`` for Euler/implicit
@@ -332,6 +339,7 @@ class HullHydrodynamics:
         self._wind = np.zeros((n, 2))  # world wind velocity (m/s)
         self._speed_dir = {"current": np.zeros((n, 2)), "wind": np.zeros((n, 2))}  # (speed, direction)
         self._wind_on = np.zeros(n, dtype=bool)
+        self._coef = np.zeros(15)  # damping, Coriolis remainder and wind coefficients (``_build_scalar``)
         self.set_disturbance(current_speed=current_speed, current_direction=current_direction,
                              wind_speed=wind_speed, wind_direction=wind_direction)
         self._installed = False
@@ -411,7 +419,8 @@ class HullHydrodynamics:
             for i in idx:  # math, not numpy's SIMD cos/sin: the same bits whatever the batch size
                 speed, direction = float(table[i, 0]), float(table[i, 1])
                 arr[i] = speed * math.cos(direction), speed * math.sin(direction)
-        self._wind_on = self._speed_dir["wind"][:, 0] > 0
+        # In place: compiled callers (``_kernels.physics_step``) hold these arrays.
+        self._wind_on[:] = self._speed_dir["wind"][:, 0] > 0
         self._build_scalar()
 
     def reset(self, hulls=None) -> None:
@@ -511,7 +520,7 @@ class HullHydrodynamics:
         w, half_rho = self.params.wind, 0.5 * self.params.environment.rho_air
         kx, ky, kn = (half_rho * w.c_x * w.frontal_area, half_rho * w.c_y * w.lateral_area,
                       2.0 * half_rho * w.c_n * w.lateral_area * w.length_oa)
-        self._coef = np.array([Xu, Xuu, Yv, Yvv, Yuv, Yur, Nr, Nrr, Nuv, Nur, cuv, d26, kx, ky, kn])
+        self._coef[:] = [Xu, Xuu, Yv, Yvv, Yuv, Yur, Nr, Nrr, Nuv, Nur, cuv, d26, kx, ky, kn]
         (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = self.K.tolist()
         (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = self.K_minus_I.tolist()
         cos, sin, hypot = math.cos, math.sin, math.hypot

@@ -13,6 +13,20 @@ substeps of a control step, ``mj_kinematics`` + ``mj_collision`` refresh geom
 poses and contacts so that the observation describes the state the agent
 sees. ``mj_forward`` is never called mid-episode: it would rewrite derived
 quantities of every hull, and a reset of one hull must not touch the others.
+
+Two code paths run this control step, with the same calls in the same order
+(bit-identical trajectories, tests/test_kernels.py):
+
+* compiled (used when ``_kernels.STEP_AVAILABLE``): ``DockingEpisodes.step``
+  makes one numba call, ``_kernels.control_step``, that does the commands,
+  the substeps (MuJoCo's C ``mj_step1``, ``mj_fwdActuation``, the
+  hydrodynamic forces of ``hydrodynamics._hull_forces``, ``mj_step2``, contact
+  marks), the refresh, the sensing and the task's reward/outcome;
+  ``HarbourSimulation.step`` alone is ``_kernels.physics_step``. Per-substep
+  Python dispatch (~5 µs) was most of the step's cost.
+* Python (the reference; the fallback when MuJoCo's struct layout cannot be
+  verified): ``step_python`` / ``DockingEpisodes.step_python``, through the
+  bindings and ``HullHydrodynamics.callback``.
 """
 
 from __future__ import annotations
@@ -130,13 +144,30 @@ class HarbourSimulation:
                         "obstacle_point": np.zeros((n, 2)), "obstacle_distance": np.zeros(n),
                         "thrusters": np.zeros((n, 5))}
         o = self._sensed
+        self._berth = np.array([self.berth_xy[0], self.berth_xy[1], self.berth_heading])
         # Every argument of the compiled sensing pass, resolved once (views of MjModel/MjData buffers,
         # which MuJoCo never reallocates).
         self._sense_args = (
             m._address, d._address, self._hull_geoms32, d.geom_xpos, self._obstacle_geoms32, self.obstacle_centre,
             self.obstacle_radius, self.hull_radius, self.sensor_range, self._fromto, d.qpos, d.qvel, d.act,
             self.qpos_adr, self.dof_adr, self.az_qpos_adr, self.thrust_actadr, self._thrust_scale,
-            np.array([self.berth_xy[0], self.berth_xy[1], self.berth_heading]), self.contact,
+            self._berth, self.contact, o["obstacle_distance"], o["obstacle_point"], o["obs"], o["pose"], o["nu"],
+            o["berth_distance"], o["speed"], o["thrusters"])
+        # ... of the compiled substeps (``step``) and of the whole control step (``_kernels.control_step``,
+        # called by ``episodes``), in their argument order.
+        h = self.hydro
+        self._physics_args = (
+            m._address, d._address, _kernels.LAYOUT, self.frame_skip, self.contact_margin, d.qpos, d.qvel,
+            d.qfrc_actuator, d.qfrc_applied, d.qfrc_passive, h.psi_adr, h.dof_adr, h._cur, h._wind, h._wind_on,
+            h._coef, h.K, h.K_minus_I, self.geom_hull, self.geom_is_obstacle, o["obstacle_distance"], self.contact)
+        self.control_args = (
+            m._address, d._address, _kernels.LAYOUT, self.frame_skip, self.contact_margin, self.control_dt,
+            float(self.slew_rate), d.qpos, d.qvel, d.act, d.ctrl, d.qfrc_actuator, d.qfrc_applied, d.qfrc_passive,
+            d.geom_xpos, vessel.COMMAND_HIGH, vessel.COMMAND_LOW, self.thrust_act, self._thrust_scale,
+            self.slew_act, self.slew_actadr, h.psi_adr, h.dof_adr, h._cur, h._wind, h._wind_on, h._coef, h.K,
+            h.K_minus_I, self.geom_hull, self.geom_is_obstacle, self._hull_geoms32, self._obstacle_geoms32,
+            self.obstacle_centre, self.obstacle_radius, self.hull_radius, self.sensor_range, self._fromto,
+            self.qpos_adr, self.dof_adr, self.az_qpos_adr, self.thrust_actadr, self._berth, self.contact,
             o["obstacle_distance"], o["obstacle_point"], o["obs"], o["pose"], o["nu"], o["berth_distance"],
             o["speed"], o["thrusters"])
         self.set_state(np.arange(n), np.zeros((n, 6)))
@@ -211,8 +242,17 @@ class HarbourSimulation:
     def step(self) -> None:
         """One control step: ``frame_skip`` physics substeps, then fresh kinematics/contacts.
 
-        ``self.contact[i]`` is True if hull i touched an obstacle at any substep.
+        ``self.contact[i]`` is True if hull i touched an obstacle at any substep. Compiled
+        (``_kernels.physics_step``) where available, else ``step_python``; the same calls in
+        the same order, so the same trajectory to the bit (tests/test_kernels.py).
         """
+        if _kernels.STEP_AVAILABLE:
+            _kernels.physics_step(*self._physics_args)
+        else:
+            self.step_python()
+
+    def step_python(self) -> None:
+        """Reference for ``step``: the substeps through the Python bindings and the hydrodynamics callback."""
         m, d = self.model, self.data
         step1, step2, hydro = mujoco.mj_step1, mujoco.mj_step2, self.hydro.callback
         self.contact[:] = False

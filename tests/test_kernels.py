@@ -1,0 +1,133 @@
+"""The compiled control step (``_kernels.control_step`` / ``physics_step``) against the Python path.
+
+The Python path (``HarbourSimulation.step_python``, ``DockingEpisodes.step_python``: the
+bindings' mj_step1/mj_step2 around the hydrodynamics callback) is the reference; the
+compiled one must give the same trajectory to the bit, through contacts, crashes,
+resets, current and wind, for one hull and for several in one model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from envs import _kernels
+from envs.episodes import DockingConfig
+
+pytestmark = pytest.mark.skipif(not _kernels.AVAILABLE, reason="libmujoco not loadable through ctypes")
+
+
+def test_compiled_path_is_available():
+    """The struct layout from mujoco.introspect matched the live bindings (else the envs run the slow path)."""
+    assert _kernels.STEP_AVAILABLE
+    assert _kernels.LAYOUT is not None and _kernels.LAYOUT.dtype == np.int64
+
+
+def _aimed_starts(episodes, rng):
+    """Random starts, turned towards the nearest obstacle at 3 m/s: contacts and crashes come soon."""
+    sim = episodes.sim
+    starts = []
+    for h in range(sim.n):
+        start = sim.sample_start(rng, h, **episodes.start_kwargs)
+        _, point = sim.nearest_obstacle([h])
+        start[2] = math.atan2(point[0, 1] - start[1], point[0, 0] - start[0]) + 0.2 * h
+        start[3] = 3.0
+        starts.append(start)
+    return starts
+
+
+def _run(config, n, compiled, steps=240, seed=3):
+    episodes = config.build(n)
+    rng = np.random.default_rng(seed)
+    starts = _aimed_starts(episodes, rng)
+    episodes.reset(np.arange(n), [np.random.default_rng(seed + 1 + h) for h in range(n)], starts)
+    act_rng = np.random.default_rng(seed + 100)
+    out, flags, far = [], [], 0
+    sim = episodes.sim
+    for _ in range(steps):
+        a = act_rng.uniform(-1.0, 1.0, (n, 5))
+        a[:, :2] = np.abs(a[:, :2])  # ahead, nearly straight: into the quays
+        a[:, 2:] *= 0.2
+        far += bool(sim.observe()["obstacle_distance"].min() > sim.contact_margin)
+        res = episodes.step(a) if compiled else episodes.step_python(a)
+        out.append(res)
+        flags.append(sim.model.opt.disableflags)
+        ended = np.flatnonzero(episodes.done)
+        if ended.size:
+            episodes.reset(ended, [np.random.default_rng(seed + 7 + int(h)) for h in ended])
+    state = np.concatenate([sim.data.qpos, sim.data.qvel, sim.data.act, sim.data.ctrl])
+    sim.close()
+    return out, flags, far, state
+
+
+@pytest.mark.parametrize("n, disturbance", [
+    (1, {}),
+    (1, {"current_speed": 0.5, "current_direction": 0.8, "wind_speed": 12.0, "wind_direction": -0.6}),
+    (3, {"current_speed": 0.4, "current_direction": -2.0, "wind_speed": 8.0, "wind_direction": 2.5}),
+])
+def test_control_step_equals_python_path_bit_for_bit(n, disturbance):
+    config = DockingConfig(**disturbance)
+    fast, fast_flags, far, fast_state = _run(config, n, compiled=True)
+    ref, ref_flags, far_ref, ref_state = _run(config, n, compiled=False)
+    assert far == far_ref and 0 < far < len(ref)  # both branches: contacts skipped and contacts checked
+    crashes = sum(int((r.outcome == 2).sum()) for r in ref)
+    assert crashes >= 1  # the contact marking ran and ended episodes
+    assert fast_flags == ref_flags  # opt.disableflags restored after every step
+    for k, (a, b) in enumerate(zip(fast, ref)):
+        for name, x, y in zip(a._fields, a, b):
+            assert x.dtype == y.dtype and x.shape == y.shape, (k, name)
+            assert np.array_equal(x, y, equal_nan=True), f"step {k}: {name} differs: {x} vs {y}"
+    assert np.array_equal(fast_state, ref_state)
+
+
+def test_physics_step_equals_step_python_and_sees_disturbance_changes():
+    """``set_disturbance`` after construction reaches the compiled step (arrays updated in place)."""
+    sims = [DockingConfig().build(1).sim for _ in range(3)]
+    start = None
+    for sim in sims:
+        if start is None:
+            start = sim.sample_start(np.random.default_rng(0), 0, max_distance=300.0, min_distance=100.0,
+                                     clearance=40.0, max_surge=2.0, max_sway=0.0, max_yaw_rate=0.0)
+        sim.set_state([0], start[None])
+        sim.refresh()
+        sim.observe()
+    fast, ref, calm = sims
+    for sim in (fast, ref):
+        sim.hydro.set_disturbance(current_speed=1.0, current_direction=1.0, wind_speed=15.0, wind_direction=2.0)
+    act = np.array([[0.6, 0.4, 0.2, 0.3, -0.2]])
+    for _ in range(40):
+        for sim in sims:
+            sim.command_actions(act, np.zeros(1, dtype=bool))
+        fast.step()
+        calm.step()
+        ref.step_python()
+        for sim in sims:
+            sim.observe()
+        assert np.array_equal(fast.data.qpos, ref.data.qpos) and np.array_equal(fast.data.qvel, ref.data.qvel)
+    assert not np.allclose(fast.data.qpos[fast.qpos_adr[0]], calm.data.qpos[calm.qpos_adr[0]], atol=1e-3)
+    for sim in sims:
+        sim.close()
+
+
+def test_contact_marking_reads_mujoco_contacts():
+    """A hull placed into a quay, another in open water: the compiled step marks only the first,
+    as the Python path does (the contact pushes the hull out within the step, so the mark
+    comes from the substeps' contacts, read from d->contact through the struct layout)."""
+    sims = [DockingConfig().build(2).sim for _ in range(2)]
+    for sim in sims:
+        start = sim.sample_start(np.random.default_rng(1), 1, max_distance=300.0, min_distance=100.0,
+                                 clearance=60.0, max_surge=0.0, max_sway=0.0, max_yaw_rate=0.0)
+        _, point = sim.nearest_obstacle([1])
+        sim.set_state([0, 1], np.array([[point[0, 0], point[0, 1], 0.0, 0.0, 0.0, 0.0], start]))
+        sim.refresh()
+        assert sim.data.ncon > 0 and sim.observe()["obstacle_distance"][0] < 0
+    fast, ref = sims
+    fast.step()
+    ref.step_python()
+    assert fast.contact.tolist() == [True, False] == ref.contact.tolist()
+    assert np.array_equal(fast.data.qpos, ref.data.qpos) and fast.data.ncon == ref.data.ncon
+    for sim in sims:
+        sim.close()

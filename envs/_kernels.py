@@ -344,30 +344,115 @@ if STEP_AVAILABLE:
         _collision(model_addr, data_addr)
         _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
 
+    @_intrinsic
+    def _pointer(typingctx, addr, dtype):
+        """Byte address ``addr`` as a typed pointer to ``dtype`` (a numpy scalar class), for numba.carray."""
+        ptr = _nbtypes.CPointer(dtype.instance_type)
+
+        def codegen(context, builder, sig, args):
+            return builder.inttoptr(args[0], context.get_value_type(ptr))
+        return ptr(addr, dtype), codegen
+
     @numba.njit(cache=False, nogil=True)
-    def control_step(actions, done, commands,
-                     model_addr, data_addr, layout, frame_skip, contact_margin, control_dt, slew_rate, qpos, qvel,
-                     act, ctrl, qfrc_actuator, qfrc_applied, qfrc_passive, geom_xpos, command_high, command_low,
-                     thrust_act, thrust_scale, slew_act, slew_actadr, psi_adr, dof_adr, cur, wind, wind_on, coef, K,
-                     L, geom_hull, geom_is_obstacle, hull_geoms, obstacle_geoms, obstacle_centre, obstacle_radius,
-                     hull_radius, sensor_range, fromto, qpos_adr, sim_dof_adr, az_qpos_adr, thrust_actadr, berth,
-                     contact, d_o, p_o, obs, pose, nu, berth_distance, speed, thrusters,
-                     task_params, bounds, max_steps, steps, prev_d, terms, outcome, left_area, terminated, truncated,
-                     reward):
+    def control_step(refs, dims, scalars, actions):
         """One control step of n hulls, call for call the Python path of ``DockingEpisodes.step``:
-        commands, ``physics_step``, sensing, step counters, task (reward, outcome), episode ends."""
+        commands, ``physics_step``, sensing, step counters, task (reward, outcome), episode ends.
+
+        The arrays come by data address (``refs``, in ``CONTROL_ARRAYS`` order, checked by
+        ``control_refs``): numba's dispatch costs ~0.1 µs per array argument and there are ~50.
+        """
+        model_addr, data_addr, frame_skip, max_steps = dims[0], dims[1], dims[2], dims[3]
+        n, nq, nv, na, nu, ngeom, nobst, nparam = dims[4], dims[5], dims[6], dims[7], dims[8], dims[9], dims[10], \
+            dims[11]
+        contact_margin, control_dt, slew_rate, hull_radius, sensor_range = (scalars[0], scalars[1], scalars[2],
+                                                                            scalars[3], scalars[4])
+        f8, i8, i4, b1, i1 = np.float64, np.int64, np.int32, np.bool_, np.int8
+        C = numba.carray
+        qpos, qvel = C(_pointer(refs[0], f8), nq), C(_pointer(refs[1], f8), nv)
+        act, ctrl = C(_pointer(refs[2], f8), na), C(_pointer(refs[3], f8), nu)
+        qfrc_actuator, qfrc_applied = C(_pointer(refs[4], f8), nv), C(_pointer(refs[5], f8), nv)
+        qfrc_passive, geom_xpos = C(_pointer(refs[6], f8), nv), C(_pointer(refs[7], f8), (ngeom, 3))
+        layout = C(_pointer(refs[8], i8), 5)
+        command_high, command_low = C(_pointer(refs[9], f8), 5), C(_pointer(refs[10], f8), 5)
+        thrust_act, thrust_scale = C(_pointer(refs[11], i8), (n, 3)), C(_pointer(refs[12], f8), (n, 3))
+        slew_act, slew_actadr = C(_pointer(refs[13], i8), (n, 2)), C(_pointer(refs[14], i4), (n, 2))
+        psi_adr, hydro_dof_adr = C(_pointer(refs[15], i8), n), C(_pointer(refs[16], i8), (n, 3))
+        cur, wind = C(_pointer(refs[17], f8), (n, 2)), C(_pointer(refs[18], f8), (n, 2))
+        wind_on, coef = C(_pointer(refs[19], b1), n), C(_pointer(refs[20], f8), 15)
+        K, L = C(_pointer(refs[21], f8), (3, 3)), C(_pointer(refs[22], f8), (3, 3))
+        geom_hull, geom_is_obstacle = C(_pointer(refs[23], i8), ngeom), C(_pointer(refs[24], b1), ngeom)
+        hull_geoms, obstacle_geoms = C(_pointer(refs[25], i4), n), C(_pointer(refs[26], i4), nobst)
+        obstacle_centre, obstacle_radius = C(_pointer(refs[27], f8), (nobst, 2)), C(_pointer(refs[28], f8), nobst)
+        fromto, qpos_adr = C(_pointer(refs[29], f8), 6), C(_pointer(refs[30], i4), (n, 3))
+        dof_adr, az_qpos_adr = C(_pointer(refs[31], i4), (n, 3)), C(_pointer(refs[32], i4), (n, 2))
+        thrust_actadr, berth = C(_pointer(refs[33], i4), (n, 3)), C(_pointer(refs[34], f8), 3)
+        contact, d_o = C(_pointer(refs[35], b1), n), C(_pointer(refs[36], f8), n)
+        p_o, obs = C(_pointer(refs[37], f8), (n, 2)), C(_pointer(refs[38], f8), (n, 9))
+        pose, nu_ = C(_pointer(refs[39], f8), (n, 3)), C(_pointer(refs[40], f8), (n, 3))
+        berth_distance, speed = C(_pointer(refs[41], f8), n), C(_pointer(refs[42], f8), n)
+        thrusters = C(_pointer(refs[43], f8), (n, 5))
+        task_params, bounds = C(_pointer(refs[44], f8), nparam), C(_pointer(refs[45], f8), 4)
+        steps, prev_d, done = C(_pointer(refs[46], i8), n), C(_pointer(refs[47], f8), n), C(_pointer(refs[48], b1), n)
+        commands, terms = C(_pointer(refs[49], f8), (n, 5)), C(_pointer(refs[50], f8), (n, 7))
+        outcome, left_area = C(_pointer(refs[51], i1), n), C(_pointer(refs[52], b1), n)
+        terminated, truncated = C(_pointer(refs[53], b1), n), C(_pointer(refs[54], b1), n)
+        reward = C(_pointer(refs[55], f8), n)
+
         apply_commands(actions, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
                        slew_actadr, control_dt, slew_rate, commands)
         physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, qpos, qvel, qfrc_actuator,
-                     qfrc_applied, qfrc_passive, psi_adr, dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
+                     qfrc_applied, qfrc_passive, psi_adr, hydro_dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
                      geom_is_obstacle, d_o, contact)
-        for i in range(steps.shape[0]):
+        for i in range(n):
             steps[i] += 1
         sense(model_addr, data_addr, hull_geoms, geom_xpos, obstacle_geoms, obstacle_centre, obstacle_radius,
-              hull_radius, sensor_range, fromto, qpos, qvel, act, qpos_adr, sim_dof_adr, az_qpos_adr, thrust_actadr,
-              thrust_scale, berth, contact, d_o, p_o, obs, pose, nu, berth_distance, speed, thrusters)
+              hull_radius, sensor_range, fromto, qpos, qvel, act, qpos_adr, dof_adr, az_qpos_adr, thrust_actadr,
+              thrust_scale, berth, contact, d_o, p_o, obs, pose, nu_, berth_distance, speed, thrusters)
         _task.step_kernel(task_params, bounds, max_steps, steps, prev_d, berth_distance, obs[:, 2], speed, d_o,
                           actions, contact, pose, terms, outcome, left_area, terminated, truncated, reward)
-        for i in range(steps.shape[0]):
+        for i in range(n):
             prev_d[i] = berth_distance[i]
             done[i] = done[i] or terminated[i] or truncated[i]
+
+
+# (name, dtype, shape) of each array of ``control_step``, in its ``refs`` order; shapes name
+# the entries of its ``dims``: hulls n, model sizes nq, nv, na, nu, ngeom, obstacles nobst,
+# task parameters nparam.
+CONTROL_ARRAYS = (
+    ("qpos", "f8", ("nq",)), ("qvel", "f8", ("nv",)), ("act", "f8", ("na",)), ("ctrl", "f8", ("nu",)),
+    ("qfrc_actuator", "f8", ("nv",)), ("qfrc_applied", "f8", ("nv",)), ("qfrc_passive", "f8", ("nv",)),
+    ("geom_xpos", "f8", ("ngeom", 3)), ("layout", "i8", (5,)), ("command_high", "f8", (5,)),
+    ("command_low", "f8", (5,)), ("thrust_act", "i8", ("n", 3)), ("thrust_scale", "f8", ("n", 3)),
+    ("slew_act", "i8", ("n", 2)), ("slew_actadr", "i4", ("n", 2)), ("psi_adr", "i8", ("n",)),
+    ("hydro_dof_adr", "i8", ("n", 3)), ("cur", "f8", ("n", 2)), ("wind", "f8", ("n", 2)), ("wind_on", "b1", ("n",)),
+    ("coef", "f8", (15,)), ("K", "f8", (3, 3)), ("L", "f8", (3, 3)), ("geom_hull", "i8", ("ngeom",)),
+    ("geom_is_obstacle", "b1", ("ngeom",)), ("hull_geoms", "i4", ("n",)), ("obstacle_geoms", "i4", ("nobst",)),
+    ("obstacle_centre", "f8", ("nobst", 2)), ("obstacle_radius", "f8", ("nobst",)), ("fromto", "f8", (6,)),
+    ("qpos_adr", "i4", ("n", 3)), ("dof_adr", "i4", ("n", 3)), ("az_qpos_adr", "i4", ("n", 2)),
+    ("thrust_actadr", "i4", ("n", 3)), ("berth", "f8", (3,)), ("contact", "b1", ("n",)),
+    ("obstacle_distance", "f8", ("n",)), ("obstacle_point", "f8", ("n", 2)), ("obs", "f8", ("n", 9)),
+    ("pose", "f8", ("n", 3)), ("nu", "f8", ("n", 3)), ("berth_distance", "f8", ("n",)), ("speed", "f8", ("n",)),
+    ("thrusters", "f8", ("n", 5)), ("task_params", "f8", ("nparam",)), ("bounds", "f8", (4,)),
+    ("steps", "i8", ("n",)), ("prev_distance", "f8", ("n",)), ("done", "b1", ("n",)), ("commands", "f8", ("n", 5)),
+    ("terms", "f8", ("n", 7)), ("outcome", "i1", ("n",)), ("left_area", "b1", ("n",)),
+    ("terminated", "b1", ("n",)), ("truncated", "b1", ("n",)), ("reward", "f8", ("n",)))
+CONTROL_DIMS = ("model_addr", "data_addr", "frame_skip", "max_steps", "n", "nq", "nv", "na", "nu", "ngeom", "nobst",
+                "nparam")
+CONTROL_SCALARS = ("contact_margin", "control_dt", "slew_rate", "hull_radius", "sensor_range")
+
+
+def control_refs(arrays: dict, dims: dict, scalars: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(refs, dims, scalars) for ``control_step``: data addresses of ``arrays`` (by ``CONTROL_ARRAYS``
+    name), each checked for dtype, shape and C order. The caller must keep the arrays alive and
+    update them only in place (the kernel writes where they were)."""
+    refs = np.empty(len(CONTROL_ARRAYS), dtype=np.int64)
+    for k, (name, dtype, shape) in enumerate(CONTROL_ARRAYS):
+        a = arrays[name]
+        want = tuple(dims[x] if isinstance(x, str) else x for x in shape)
+        if not (isinstance(a, np.ndarray) and a.dtype == np.dtype(dtype) and a.shape == want
+                and a.flags.c_contiguous):
+            raise ValueError(f"control_step array {name!r} must be C-contiguous {np.dtype(dtype)} of shape {want}, "
+                             f"got {getattr(a, 'dtype', type(a))} {getattr(a, 'shape', '')}")
+        refs[k] = a.ctypes.data
+    return (refs, np.array([dims[k] for k in CONTROL_DIMS], dtype=np.int64),
+            np.array([scalars[k] for k in CONTROL_SCALARS], dtype=np.float64))

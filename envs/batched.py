@@ -172,8 +172,11 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and pending.size:
             raise RuntimeError(f"vessels {pending.tolist()} ended their episodes; reset them with "
                                "reset(options={'reset_mask': mask}) before stepping (autoreset DISABLED)")
-        parts = [ep.step(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
-        res = StepResult(*(np.concatenate(field) for field in zip(*parts))) if len(parts) > 1 else parts[0]
+        if len(self.chunks) == 1:
+            res = self.chunks[0].step(a)
+        else:  # concatenate copies: each chunk's reused arrays suffice
+            parts = [ep.step_views(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
+            res = StepResult(*(np.concatenate(field) for field in zip(*parts)))
         obs, reward, terminated, truncated = res.obs, res.reward, res.terminated, res.truncated
         outcome = res.outcome
         info = {f"reward_{k}": res.terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}

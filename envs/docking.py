@@ -115,11 +115,11 @@ class AsvDockingEnv(gym.Env):
         if self.episodes.done[0]:
             raise RuntimeError("step() called after the episode ended; call reset()")
         a = check_actions(action, (5,))
-        res = self.episodes.step(a[None])
+        res = self.episodes.step_views(a[None])  # reused arrays: copy what leaves (astype, .copy(), floats)
         info = dict(zip(_REWARD_KEYS, res.terms[0].tolist()))
         info.update(outcome=task_lib.OUTCOME_NAMES[res.outcome[0]], left_area=bool(res.left_area[0]),
-                    berth_distance=float(res.berth_distance[0]), command=res.command[0],
-                    thrusters=res.thrusters[0], pose=res.pose[0], steps=int(res.steps[0]))
+                    berth_distance=float(res.berth_distance[0]), command=res.command[0].copy(),
+                    thrusters=res.thrusters[0].copy(), pose=res.pose[0].copy(), steps=int(res.steps[0]))
         return (res.obs[0].astype(np.float32), float(res.reward[0]), bool(res.terminated[0]),
                 bool(res.truncated[0]), info)
 

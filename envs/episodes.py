@@ -175,6 +175,16 @@ class DockingEpisodes:
         self.prev_distance = np.zeros(n)
         self.done = np.ones(n, dtype=bool)
         self.starts = np.zeros((n, 6))
+        # The compiled step's outputs, copied into each StepResult (the kernel holds their addresses).
+        self._out = dict(commands=np.zeros((n, 5)), terms=np.zeros((n, len(task_lib.REWARD_TERMS))),
+                         outcome=np.zeros(n, dtype=np.int8), left_area=np.zeros(n, dtype=bool),
+                         terminated=np.zeros(n, dtype=bool), truncated=np.zeros(n, dtype=bool), reward=np.zeros(n))
+        if _kernels.STEP_AVAILABLE:
+            self._control = _kernels.control_refs(
+                dict(sim.control_arrays, task_params=task.params, bounds=self.bounds, steps=self.steps,
+                     prev_distance=self.prev_distance, done=self.done, **self._out),
+                dict(sim.control_dims, max_steps=self.max_episode_steps, nparam=len(task.params)),
+                sim.control_scalars)
 
     def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None) -> dict:
         """Start episodes of ``hulls``: at ``starts[k]`` where given (validated), else drawn from ``rngs[k]``."""
@@ -196,7 +206,7 @@ class DockingEpisodes:
         self.prev_distance[hulls] = sensed["berth_distance"][hulls]
         return sensed
 
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray) -> StepResult:
         """Advance all hulls one control step with clipped normalised ``actions`` (n, 5).
 
         Hulls whose episode has ended are held at rest in place (zero command)
@@ -204,24 +214,17 @@ class DockingEpisodes:
         One compiled call where available (``_kernels.control_step``), else ``step_python``:
         the same operations in the same order, the same results to the bit (tests/test_kernels.py).
         """
+        return StepResult(*(a.copy() for a in self.step_views(actions)))
+
+    def step_views(self, actions: np.ndarray) -> StepResult:
+        """``step`` without the copies: the result's arrays are reused, valid until the next step."""
         if not _kernels.STEP_AVAILABLE:
             return self.step_python(actions)
-        n = self.sim.n
-        actions = np.ascontiguousarray(actions, dtype=np.float64)
-        commands = np.empty((n, 5))
-        terms = np.empty((n, len(task_lib.REWARD_TERMS)))
-        outcome = np.empty(n, dtype=np.int8)
-        left_area = np.empty(n, dtype=bool)
-        terminated = np.empty(n, dtype=bool)
-        truncated = np.empty(n, dtype=bool)
-        reward = np.empty(n)
-        _kernels.control_step(actions, self.done, commands, *self.sim.control_args, self.task.params, self.bounds,
-                              self.max_episode_steps, self.steps, self.prev_distance, terms, outcome, left_area,
-                              terminated, truncated, reward)
-        sensed = self.sim._sensed
-        return StepResult(sensed["obs"].copy(), reward, terminated, truncated, terms, outcome, left_area,
-                          sensed["berth_distance"].copy(), commands, sensed["thrusters"].copy(),
-                          sensed["pose"].copy(), self.steps.copy())
+        _kernels.control_step(*self._control, np.ascontiguousarray(actions, dtype=np.float64))
+        sensed, out = self.sim._sensed, self._out
+        return StepResult(sensed["obs"], out["reward"], out["terminated"], out["truncated"], out["terms"],
+                          out["outcome"], out["left_area"], sensed["berth_distance"], out["commands"],
+                          sensed["thrusters"], sensed["pose"], self.steps)
 
     def step_python(self, actions: np.ndarray):
         """Reference for ``step``: one call per stage through the Python methods of the simulation."""

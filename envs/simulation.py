@@ -153,23 +153,30 @@ class HarbourSimulation:
             self.qpos_adr, self.dof_adr, self.az_qpos_adr, self.thrust_actadr, self._thrust_scale,
             self._berth, self.contact, o["obstacle_distance"], o["obstacle_point"], o["obs"], o["pose"], o["nu"],
             o["berth_distance"], o["speed"], o["thrusters"])
-        # ... of the compiled substeps (``step``) and of the whole control step (``_kernels.control_step``,
-        # called by ``episodes``), in their argument order.
+        # ... of the compiled substeps (``step``), and the arrays of the whole control step
+        # (``_kernels.control_step``, called by ``episodes``; passed by address, so updated in place only).
         h = self.hydro
         self._physics_args = (
             m._address, d._address, _kernels.LAYOUT, self.frame_skip, self.contact_margin, d.qpos, d.qvel,
             d.qfrc_actuator, d.qfrc_applied, d.qfrc_passive, h.psi_adr, h.dof_adr, h._cur, h._wind, h._wind_on,
             h._coef, h.K, h.K_minus_I, self.geom_hull, self.geom_is_obstacle, o["obstacle_distance"], self.contact)
-        self.control_args = (
-            m._address, d._address, _kernels.LAYOUT, self.frame_skip, self.contact_margin, self.control_dt,
-            float(self.slew_rate), d.qpos, d.qvel, d.act, d.ctrl, d.qfrc_actuator, d.qfrc_applied, d.qfrc_passive,
-            d.geom_xpos, vessel.COMMAND_HIGH, vessel.COMMAND_LOW, self.thrust_act, self._thrust_scale,
-            self.slew_act, self.slew_actadr, h.psi_adr, h.dof_adr, h._cur, h._wind, h._wind_on, h._coef, h.K,
-            h.K_minus_I, self.geom_hull, self.geom_is_obstacle, self._hull_geoms32, self._obstacle_geoms32,
-            self.obstacle_centre, self.obstacle_radius, self.hull_radius, self.sensor_range, self._fromto,
-            self.qpos_adr, self.dof_adr, self.az_qpos_adr, self.thrust_actadr, self._berth, self.contact,
-            o["obstacle_distance"], o["obstacle_point"], o["obs"], o["pose"], o["nu"], o["berth_distance"],
-            o["speed"], o["thrusters"])
+        self.control_arrays = dict(
+            qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, qfrc_actuator=d.qfrc_actuator,
+            qfrc_applied=d.qfrc_applied, qfrc_passive=d.qfrc_passive, geom_xpos=d.geom_xpos, layout=_kernels.LAYOUT,
+            command_high=vessel.COMMAND_HIGH, command_low=vessel.COMMAND_LOW, thrust_act=self.thrust_act,
+            thrust_scale=self._thrust_scale, slew_act=self.slew_act, slew_actadr=self.slew_actadr,
+            psi_adr=h.psi_adr, hydro_dof_adr=h.dof_adr, cur=h._cur, wind=h._wind, wind_on=h._wind_on, coef=h._coef,
+            K=h.K, L=h.K_minus_I, geom_hull=self.geom_hull, geom_is_obstacle=self.geom_is_obstacle,
+            hull_geoms=self._hull_geoms32, obstacle_geoms=self._obstacle_geoms32,
+            obstacle_centre=self.obstacle_centre, obstacle_radius=self.obstacle_radius, fromto=self._fromto,
+            qpos_adr=self.qpos_adr, dof_adr=self.dof_adr, az_qpos_adr=self.az_qpos_adr,
+            thrust_actadr=self.thrust_actadr, berth=self._berth, contact=self.contact, **o)
+        self.control_dims = dict(model_addr=m._address, data_addr=d._address, frame_skip=self.frame_skip, n=n,
+                                 nq=m.nq, nv=m.nv, na=m.na, nu=m.nu, ngeom=m.ngeom,
+                                 nobst=len(self._obstacle_geoms32))
+        self.control_scalars = dict(contact_margin=self.contact_margin, control_dt=self.control_dt,
+                                    slew_rate=float(self.slew_rate), hull_radius=self.hull_radius,
+                                    sensor_range=self.sensor_range)
         self.set_state(np.arange(n), np.zeros((n, 6)))
         self.refresh()
 

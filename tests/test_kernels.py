@@ -131,3 +131,40 @@ def test_contact_marking_reads_mujoco_contacts():
     assert np.array_equal(fast.data.qpos, ref.data.qpos) and fast.data.ncon == ref.data.ncon
     for sim in sims:
         sim.close()
+
+
+def test_gym_env_step_equals_python_path(monkeypatch):
+    """AsvDocking-v0 through the compiled step (reused arrays) and through the Python path: same
+    observations, rewards and info, across a crash and the reset after it."""
+    from envs.docking import AsvDockingEnv
+
+    envs_ = [AsvDockingEnv(wind_speed=10.0, wind_direction=1.0) for _ in range(2)]
+    for env in envs_:
+        obs, info = env.reset(seed=4)
+        _, point = env.sim.nearest_obstacle()
+        start = info["start"].copy()
+        start[2] = math.atan2(point[0, 1] - start[1], point[0, 0] - start[0])
+        start[3] = 3.0
+        env.reset(options={"start": start})
+    rng = np.random.default_rng(0)
+    ended = 0
+    for _ in range(150):
+        a = rng.uniform(-1, 1, 5).astype(np.float32)
+        a[:2] = np.abs(a[:2])
+        a[2:] *= 0.2
+        results = []
+        for env, compiled in zip(envs_, (True, False)):
+            monkeypatch.setattr(_kernels, "STEP_AVAILABLE", compiled)
+            results.append(env.step(a))
+        (o1, r1, te1, tr1, i1), (o2, r2, te2, tr2, i2) = results
+        assert np.array_equal(o1, o2) and r1 == r2 and te1 == te2 and tr1 == tr2
+        assert i1.keys() == i2.keys()
+        for k in i1:
+            assert np.array_equal(i1[k], i2[k]), k
+        if te1 or tr1:
+            ended += 1
+            for env in envs_:
+                env.reset()
+    assert ended >= 1
+    for env in envs_:
+        env.close()

@@ -67,6 +67,33 @@ def bench_mj_step(seconds: float) -> dict:
     return out
 
 
+def bench_physics_compiled(seconds: float) -> float | None:
+    """Physics substeps/s of the env's compiled control step (``HarbourSimulation.step``: numba calling
+    MuJoCo's C mj_step1/mj_step2 with the hydrodynamics between), refresh included, far from obstacles
+    (so, as in the env, no collision detection in the substeps)."""
+    from envs import _kernels
+    from envs.simulation import HarbourSimulation
+
+    if not _kernels.STEP_AVAILABLE:
+        return None
+    sim = HarbourSimulation(1)
+    start = sim.sample_start(np.random.default_rng(0), 0, max_distance=300.0, min_distance=100.0, clearance=60.0,
+                             max_surge=2.0, max_sway=0.0, max_yaw_rate=0.0)
+
+    def run():  # 40 control steps (10 s, < 40 m) from a start 60 m clear of obstacles
+        sim.set_state([0], start[None])
+        sim.refresh()
+        sim.observe()
+        sim.data.ctrl[sim.thrust_act[0]] = [50, 50, 0]
+        for _ in range(40):
+            sim.step()
+        return 40 * sim.frame_skip
+
+    rate = _rate(run, seconds)
+    sim.close()
+    return rate
+
+
 def _env_rate(env, seconds: float, seed: int) -> float:
     """Env steps per CPU-second of a gymnasium env under uniform random actions (reset when done)."""
     env.reset(seed=seed)
@@ -86,10 +113,17 @@ def _env_rate(env, seconds: float, seed: int) -> float:
     return rate
 
 
-def bench_single(seconds: float, seed: int) -> float:
+def bench_single(seconds: float, seed: int, compiled: bool = True) -> float:
+    """``compiled=False``: the Python reference path (``DockingEpisodes.step_python``), same env."""
+    from envs import _kernels
     from envs.docking import AsvDockingEnv
 
-    return _env_rate(AsvDockingEnv(), seconds, seed)
+    available = _kernels.STEP_AVAILABLE
+    _kernels.STEP_AVAILABLE = available and compiled
+    try:
+        return _env_rate(AsvDockingEnv(), seconds, seed)
+    finally:
+        _kernels.STEP_AVAILABLE = available
 
 
 def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32) -> float:
@@ -160,10 +194,22 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, rate in bench_mj_step(seconds).items():
         rows.append([name, f"{rate:,.0f}", ""])
-    rows[0][2] = f"ceiling for the single env at 5 substeps: {float(rows[0][1].replace(',', '')) / 5:,.0f} steps/s"
+    rows[0][2] = ("Python loop (bindings + callback, the reference path), 7 m off a quay (collisions "
+                  "checked every substep); "
+                  f"{float(rows[0][1].replace(',', '')) / 5:,.0f} control steps/s at 5 substeps")
+    compiled = bench_physics_compiled(seconds)
+    if compiled is not None:
+        rows.insert(1, ["physics steps/s, compiled (the env's path: numba calls MuJoCo's C mj_step1/mj_step2)",
+                        f"{compiled:,.0f}", f"far from obstacles (no collision checks in substeps, as the env), refresh included; "
+                        f"ceiling for the single env at 5 substeps: "
+                        f"{compiled / 5:,.0f} steps/s"])
     single = bench_single(seconds, args.seed)
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
                  f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}"])
+    if compiled is not None:
+        reference = bench_single(seconds, args.seed, compiled=False)
+        rows.append(["AsvDocking-v0 single env, Python reference path, env steps/s", f"{reference:,.0f}",
+                     f"the same trajectory (tests/test_kernels.py); compiled = {single / reference:.2f}×"])
     batched = {}
     for n in sizes:
         batched[n] = bench_batched(n, seconds, args.seed)
@@ -178,8 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     loop = bench_loop(4 if args.quick else 16, seconds, args.seed)
     rows.append([f"loop over {4 if args.quick else 16} single-hull models (one MjData each), vessel-steps/s",
                  f"{loop:,.0f}", "route: no batching"])
-    rows.append(["mujoco.rollout", "n/a", "not usable: the hydrodynamic forces are computed in Python "
-                 "each substep, rollout steps in C threads without them"])
+    rows.append(["mujoco.rollout", "n/a", "not used: rollout steps with mj_step in C threads, without the "
+                 "hydrodynamic forces the env applies between mj_step1 and mj_step2"])
     cheetah = bench_half_cheetah(seconds, args.seed)
     if cheetah is not None:
         rows.append(["HalfCheetah-v5 (gymnasium), env steps/s", f"{cheetah:,.0f}",

@@ -26,21 +26,25 @@ import numba
 import numpy as np
 
 
-def _load_geom_distance():
-    """ctypes handle to ``mj_geomDistance`` in the libmujoco that the bindings use, or None."""
+def _load_mj(name, restype=None, argtypes=(ctypes.c_void_p, ctypes.c_void_p)):
+    """ctypes handle to MuJoCo's C function ``name`` in the libmujoco that the bindings use, or None."""
     folder = os.path.dirname(mujoco.__file__)
     for path in sorted(glob.glob(os.path.join(folder, "libmujoco.so*"))) + sorted(
             glob.glob(os.path.join(folder, "libmujoco*.dylib"))):
         try:
-            lib = ctypes.CDLL(path)
-        except OSError:
+            fn = getattr(ctypes.CDLL(path), name)
+        except (OSError, AttributeError):
             continue
-        fn = lib.mj_geomDistance
-        fn.restype = ctypes.c_double
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
-                       ctypes.c_double, ctypes.c_void_p]
+        fn.restype = restype
+        fn.argtypes = list(argtypes)
         return fn
     return None
+
+
+def _load_geom_distance():
+    """``mj_geomDistance(m, d, geom1, geom2, distmax, fromto)``, or None."""
+    return _load_mj("mj_geomDistance", ctypes.c_double, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
+                                                         ctypes.c_int, ctypes.c_double, ctypes.c_void_p])
 
 
 _geom_distance = _load_geom_distance()
@@ -175,6 +179,9 @@ if AVAILABLE:
 # order from numba, calling MuJoCo's C functions with the raw mjModel*/mjData* pointers, and
 # reads the few mjData/mjModel fields it needs (ncon, the contact array, opt.disableflags) at
 # offsets taken from ``mujoco.introspect`` and checked against the bindings on a live model.
+# Outside the bindings, a fatal MuJoCo error (mju_error) is not turned into a Python exception.
+# MuJoCo only warns (d.warning) on a full arena (contacts, constraints; checked here) and bad
+# accelerations, the failures these small models could meet; both paths then agree.
 
 _SCALAR_CTYPES = {"int": ctypes.c_int, "mjtNum": ctypes.c_double, "mjtBool": ctypes.c_bool,
                   "mjtByte": ctypes.c_ubyte, "mjtSize": ctypes.c_int64, "size_t": ctypes.c_size_t,
@@ -242,20 +249,6 @@ def _struct_layout():
         return off if ok else None
     except Exception:  # any mismatch: the Python path stays in use
         return None
-
-
-def _load_mj(name):
-    folder = os.path.dirname(mujoco.__file__)
-    for path in sorted(glob.glob(os.path.join(folder, "libmujoco.so*"))) + sorted(
-            glob.glob(os.path.join(folder, "libmujoco*.dylib"))):
-        try:
-            fn = getattr(ctypes.CDLL(path), name)
-        except (OSError, AttributeError):
-            continue
-        fn.restype = None
-        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-        return fn
-    return None
 
 
 LAYOUT = _struct_layout() if AVAILABLE else None

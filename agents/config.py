@@ -51,6 +51,9 @@ class EnvConfig:
     # {"x_tilde": 30, "y_tilde": 30, "d_o": 15}: rollout stds of ~230 m leave 1 m near the berth
     # (0.7 m quay clearance) at 0.004 normalised units; capping trades range for resolution.
     obs_scale_max: dict = field(default_factory=lambda: {"x_tilde": 30.0, "y_tilde": 30.0, "d_o": 15.0})
+    # symlog(z) = sign(z)·log(1 + |z|) of the normalised observation z before actor and critic
+    # (agents.models): z reaches ~13 for x̃ at 400 m and ~60 for d_o at the sensor range.
+    obs_symlog: bool = False
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.
@@ -61,6 +64,14 @@ class EnvConfig:
     # (slow down, align, stop in the 3 m box) keep being practised in short episodes.
     near_start_fraction: float = 0.25
     near_start_distance: float = 60.0  # m
+    # berth_starts: those vessels instead start at rest near the berth, drawn by the agent
+    # (reverse curriculum, agents.torchrl_env.set_berth_starts): radius near_start_radius0 →
+    # near_start_distance, heading within ±near_start_heading0 → ±180° of the berth's, over
+    # near_curriculum_frames. Evaluation never uses them.
+    berth_starts: bool = False
+    near_start_radius0: float = 15.0  # m
+    near_start_heading0: float = 30.0  # deg
+    near_curriculum_frames: int = 1_500_000
 
 
 @dataclass
@@ -158,7 +169,11 @@ class TrainConfig:
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")
         need(c.env.curriculum_start_distance > 0, "env.curriculum_start_distance", "> 0 m")
         need(0 <= c.env.near_start_fraction <= 1, "env.near_start_fraction", "[0, 1]")
-        need(c.env.near_start_distance > 0, "env.near_start_distance", "> 0 m")
+        need(c.env.near_start_distance > 4, "env.near_start_distance", "> 4 m")
+        need(4 < c.env.near_start_radius0 <= c.env.near_start_distance, "env.near_start_radius0",
+             f"(4 m, env.near_start_distance = {c.env.near_start_distance}]")
+        need(0 <= c.env.near_start_heading0 <= 180, "env.near_start_heading0", "[0, 180] deg")
+        need(c.env.near_curriculum_frames >= 0, "env.near_curriculum_frames", ">= 0")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")

@@ -21,6 +21,7 @@ from gymnasium.vector import AutoresetMode
 from .torchrl_env import make_vec_env
 
 OUTCOMES = ("docked", "crashed", "timeout")
+TRAINING_ONLY_KWARGS = ("max_start_distance", "min_start_distance", "max_episode_steps")
 
 
 def draw_starts(env_id: str, n: int, seed: int, kwargs: dict | None = None, task: dict | None = None,
@@ -117,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     env_id = args.env or policy.info["env_id"]
     cfg = policy.info.get("config", {}).get("env", {})
     kwargs, task = cfg.get("kwargs", {}), cfg.get("task", {})
-    kwargs = {k: v for k, v in kwargs.items() if k != "max_start_distance"} if cfg.get("curriculum_frames") else kwargs
+    # Scored on the env as users get it: kwargs that only shaped training (start range, episode
+    # length) are dropped; those that define the variant (current, wind, harbour...) are kept.
+    kwargs = {k: v for k, v in kwargs.items() if k not in TRAINING_ONLY_KWARGS}
     starts = draw_starts(env_id, args.episodes, args.seed, kwargs, task)
     ev = Evaluator(env_id, starts, kwargs, task, batch=args.batch)
     res = ev.run(policy)

@@ -4,7 +4,10 @@ Actor: ``MLP 9 → 400 → 400 → 5`` gives the mean μ of a Gaussian before th
 (``TanhNormal``, a state-independent log std σ); actions ``tanh(μ + σ ε)`` lie in
 [-1, 1]. The deterministic policy that everyone explains is ``tanh(μ)``
 (``TanhNormal.deterministic_sample``). Critic: ``MLP 9 → 400 → 400 → 1``.
-Both read the observation after ``ObservationNorm`` (``(obs - loc) / scale``).
+Both read the observation after ``ObservationNorm`` (``z = (obs - loc) / scale``), and
+with ``symlog`` on, ``symlog(z) = sign(z) · log(1 + |z|)`` of it: the normalised inputs
+span ~0.03-60 (x̃ at 1 m vs 400 m, d_o up to the 1000 m sensor range), and symlog keeps
+the resolution near the berth while squashing the far range to ~4.
 """
 
 from __future__ import annotations
@@ -17,11 +20,21 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 OBS_DIM, ACT_DIM = 9, 5
 
 
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    return torch.sign(x) * torch.log1p(torch.abs(x))
+
+
+class Symlog(nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return symlog(x)
+
+
 class GaussianHead(nn.Module):
     """μ = MLP(obs); σ = exp(log_std) (a learned vector, state independent)."""
 
-    def __init__(self, hidden: int = 400, init_log_std: float = -0.5):
+    def __init__(self, hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False):
         super().__init__()
+        self.symlog = bool(symlog)
         self.mlp = MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=[hidden, hidden],
                        activation_class=nn.ReLU)
         self.log_std = nn.Parameter(torch.full((ACT_DIM,), float(init_log_std)))
@@ -31,13 +44,13 @@ class GaussianHead(nn.Module):
         nn.init.zeros_(last.bias)
 
     def forward(self, obs: torch.Tensor):
-        loc = self.mlp(obs).float()  # fp32 even under bf16 autocast (the log-probs need it)
+        loc = self.mlp(symlog(obs) if self.symlog else obs).float()  # fp32 even under bf16 autocast (the log-probs need it)
         scale = self.log_std.clamp(-5.0, 2.0).exp().expand_as(loc)
         return loc, scale
 
 
-def make_actor(hidden: int = 400, init_log_std: float = -0.5) -> ProbabilisticActor:
-    module = TensorDictModule(GaussianHead(hidden, init_log_std), in_keys=["observation"], out_keys=["loc", "scale"])
+def make_actor(hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False) -> ProbabilisticActor:
+    module = TensorDictModule(GaussianHead(hidden, init_log_std, symlog), in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
         distribution_kwargs={"low": -1.0, "high": 1.0, "tanh_loc": False},
@@ -55,26 +68,31 @@ class FloatOut(nn.Module):
         return self.net(x).float()
 
 
-def make_critic(hidden: int = 400) -> ValueOperator:
+def make_critic(hidden: int = 400, symlog: bool = False) -> ValueOperator:
     mlp = MLP(in_features=OBS_DIM, out_features=1, num_cells=[hidden, hidden], activation_class=nn.ReLU)
-    return ValueOperator(FloatOut(mlp), in_keys=["observation"])
+    net = nn.Sequential(Symlog(), mlp) if symlog else mlp
+    return ValueOperator(FloatOut(net), in_keys=["observation"])
 
 
 class DeterministicPolicy(nn.Module):
-    """tanh(MLP((obs - loc) / scale)): raw observations (…, 9) → actions (…, 5) in [-1, 1].
+    """tanh(MLP((obs - loc) / scale)) (symlog of the normalised obs first, if ``symlog``):
+    raw observations (…, 9) → actions (…, 5) in [-1, 1].
 
     The clamp to ±(1 - resolution) is TorchRL's ``SafeTanhTransform`` so that this
     module and ``TanhNormal.deterministic_sample`` agree to the last bit.
     """
 
-    def __init__(self, mlp: nn.Module, loc: torch.Tensor, scale: torch.Tensor):
+    def __init__(self, mlp: nn.Module, loc: torch.Tensor, scale: torch.Tensor, symlog: bool = False):
         super().__init__()
         self.mlp = mlp
+        self.symlog = bool(symlog)
         self.register_buffer("loc", loc.detach().clone().reshape(OBS_DIM))
         self.register_buffer("scale", scale.detach().clone().reshape(OBS_DIM))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = (obs * 1.0 - self.loc) / self.scale
+        if self.symlog:
+            x = symlog(x)
         lim = 1.0 - torch.finfo(x.dtype).resolution
         return self.mlp(x).tanh().clamp(-lim, lim)
 

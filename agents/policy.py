@@ -28,7 +28,7 @@ def env_version(env_id: str) -> int:
 
 def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale: torch.Tensor, *,
                 env_id: str, env_config: dict, train_config: dict, frames: int, git_revision: str,
-                evaluation: dict | None = None, command: str | None = None) -> None:
+                evaluation: dict | None = None, command: str | None = None, symlog: bool = False) -> None:
     """Write a policy file atomically (tmp file + rename)."""
     from bench._results import write_atomic
 
@@ -46,6 +46,7 @@ def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale
         "mlp_state_dict": {k: v.detach().clone() for k, v in mlp.state_dict().items()},
         "obs_loc": loc.detach().clone().reshape(OBS_DIM).float(),
         "obs_scale": scale.detach().clone().reshape(OBS_DIM).float(),
+        "obs_symlog": bool(symlog),  # symlog of the normalised observation before the MLP
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -92,7 +93,10 @@ def load_policy(path: str | Path) -> Policy:
         raise ValueError(f"{path} is not a dockbench policy file (format {POLICY_FORMAT!r} expected)")
     mlp = build_mlp(int(payload["hidden"]))
     mlp.load_state_dict(payload["mlp_state_dict"])
-    module = DeterministicPolicy(mlp, payload["obs_loc"], payload["obs_scale"])
+    symlog = payload.get("obs_symlog", False)  # absent in files written before it existed
+    if not isinstance(symlog, bool):
+        raise ValueError(f"{path}: obs_symlog must be true or false, got {symlog!r}")
+    module = DeterministicPolicy(mlp, payload["obs_loc"], payload["obs_scale"], symlog=symlog)
     info = {k: v for k, v in payload.items() if k not in ("mlp_state_dict", "obs_loc", "obs_scale")}
     info["path"] = str(path)
     info["action_dim"], info["obs_dim"] = ACT_DIM, OBS_DIM

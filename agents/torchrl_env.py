@@ -61,6 +61,7 @@ class AsvDockingTorchEnv(EnvBase):
             truncated=Categorical(2, shape=(n, 1), dtype=torch.bool, device=device),
             shape=(n,), device=device)
         self._pending_seed: int | None = None
+        self._berth_starts: tuple[np.ndarray, float, float] | None = None
         self._zeros_bool = torch.zeros(n, 1, dtype=torch.bool)
         self._zeros_long = torch.zeros(n, 1, dtype=torch.int64)
 
@@ -75,7 +76,15 @@ class AsvDockingTorchEnv(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(n).cpu().numpy().astype(bool)
         seed, self._pending_seed = self._pending_seed, None
-        obs, _ = self.vec.reset(seed=seed, options={"reset_mask": mask})
+        options = {"reset_mask": mask}
+        if self._berth_starts is not None:
+            if seed is not None:
+                self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})  # seeds only
+                seed = None
+            group = self._berth_starts[0] & mask
+            if group.any():
+                options["starts"] = [self._draw_berth_start(i) if group[i] else None for i in range(n)]
+        obs, _ = self.vec.reset(seed=seed, options=options)
         return TensorDict({
             "observation": torch.from_numpy(obs),
             "outcome": self._zeros_long.clone(),
@@ -114,9 +123,37 @@ class AsvDockingTorchEnv(EnvBase):
         for rng, state in zip(self.vec._rngs, states):
             rng.bit_generator.state = state
 
-    def set_max_start_distance(self, metres: float) -> None:
-        """Curriculum hook: later random starts lie at most ``metres`` from the berth."""
+    def set_max_start_distance(self, metres) -> None:
+        """Curriculum hook: later random starts lie at most ``metres`` (one, or one per vessel)
+        from the berth."""
         self.vec.set_max_start_distance(metres)
+
+    def set_berth_starts(self, vessels, radius: float, heading_spread: float) -> None:
+        """Reverse curriculum (Florensa et al. 2017, "start near the goal"): the ``vessels``
+        (bool mask) start at rest within ``radius`` m of the berth point (≥ 4 m, outside the
+        3 m docking box), heading within ±``heading_spread`` rad of the berth heading.
+        Drawn from each vessel's own start generator (checkpointed), hull ≥ 2 m clear of
+        everything (NumPy prefilter; the env then checks with MuJoCo's distance)."""
+        mask = np.asarray(vessels, dtype=bool).reshape(-1)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"vessels must be a bool mask of shape ({self.num_envs},), got {mask.shape}")
+        if not (np.isfinite(radius) and radius > 4.0) or not (np.isfinite(heading_spread) and heading_spread >= 0):
+            raise ValueError(f"need radius > 4 m and heading_spread >= 0 rad, got {radius!r}, {heading_spread!r}")
+        self._berth_starts = (mask, float(radius), float(heading_spread))
+
+    def _draw_berth_start(self, i: int) -> np.ndarray:
+        _, radius, spread = self._berth_starts
+        rng = self.vec._rngs[i]
+        harbour = self.vec.chunks[0].sim.harbour
+        berth = harbour.berth
+        for _ in range(10_000):
+            rho = np.sqrt(rng.uniform(4.0**2, radius**2))
+            angle = rng.uniform(-np.pi, np.pi)
+            x, y = berth.x + rho * np.cos(angle), berth.y + rho * np.sin(angle)
+            psi = berth.psi + rng.uniform(-spread, spread)
+            if harbour.footprint_clear(x, y, psi, clearance=2.0):
+                return np.array([x, y, psi, 0.0, 0.0, 0.0])
+        raise RuntimeError(f"no berth start within {radius} m with 2 m clearance in 10000 draws")
 
     def close(self, *, raise_if_closed: bool = True):
         vec = self.__dict__.get("vec")

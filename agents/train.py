@@ -76,6 +76,26 @@ def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
     return cfg.env.curriculum_start_distance + frac * (full - cfg.env.curriculum_start_distance)
 
 
+def berth_start_schedule(cfg: TrainConfig, frames: int) -> tuple[np.ndarray, float, float]:
+    """(vessel mask, radius m, heading spread rad) of the reverse curriculum's berth starts:
+    the first ``near_start_fraction`` of the vessels start at rest near the berth, the
+    radius growing from ``near_start_radius0`` to ``near_start_distance`` and the heading
+    spread from ``near_start_heading0`` to ±180° over ``near_curriculum_frames``."""
+    e = cfg.env
+    mask = np.zeros(e.num_envs, dtype=bool)
+    mask[: int(round(e.near_start_fraction * e.num_envs))] = True
+    frac = 1.0 if e.near_curriculum_frames <= 0 else min(1.0, frames / e.near_curriculum_frames)
+    radius = e.near_start_radius0 + frac * (e.near_start_distance - e.near_start_radius0)
+    spread = math.radians(e.near_start_heading0 + frac * (180.0 - e.near_start_heading0))
+    return mask, radius, spread
+
+
+def apply_start_schedule(cfg: TrainConfig, base_env, frames: int) -> None:
+    base_env.set_max_start_distance(start_distances(cfg, frames))
+    if cfg.env.berth_starts:
+        base_env.set_berth_starts(*berth_start_schedule(cfg, frames))
+
+
 def start_distances(cfg: TrainConfig, frames: int) -> np.ndarray:
     """Per-vessel max start distance: the curriculum's, except that the first
     ``near_start_fraction`` of the vessels always start within ``near_start_distance``
@@ -137,9 +157,9 @@ class Trainer:
             self.obs_norm.loc = resume_payload["obs_loc"].clone()
             self.obs_norm.scale = resume_payload["obs_scale"].clone()
 
-        self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std)
+        self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std, symlog=cfg.env.obs_symlog)
         self.head = self.actor.module[0].module  # GaussianHead
-        self.critic = make_critic(cfg.loss.hidden)
+        self.critic = make_critic(cfg.loss.hidden, symlog=cfg.env.obs_symlog)
         td = self.env.fake_tensordict()  # materialise shapes
         with torch.no_grad():
             self.actor(td)
@@ -166,7 +186,7 @@ class Trainer:
             self.wall_prev = float(resume_payload.get("wall_s", 0.0))
             self.history = list(resume_payload.get("history", []))
             self.best_score = float(resume_payload.get("best_score", -math.inf))
-            self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
+            apply_start_schedule(cfg, self.base_env, self.frames)
             set_rng_state(self.base_env, resume_payload["rng"])
             self.collector.reset()  # what the uninterrupted run did right after writing this checkpoint
 
@@ -188,7 +208,7 @@ class Trainer:
     def deterministic_policy(self):
         from .models import DeterministicPolicy
 
-        return DeterministicPolicy(self.head.mlp, self.obs_norm.loc, self.obs_norm.scale)
+        return DeterministicPolicy(self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, symlog=self.cfg.env.obs_symlog)
 
     def numpy_policy(self):
         module = self.deterministic_policy()
@@ -268,7 +288,8 @@ class Trainer:
         vec_cfg = dataclasses.asdict(self.base_env.vec.config)
         save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=self.cfg.env.env_id,
                     env_config=vec_cfg, train_config=self.cfg.to_dict(), frames=self.frames,
-                    git_revision=git_revision(), evaluation=evaluation, command=self.command)
+                    git_revision=git_revision(), evaluation=evaluation, command=self.command,
+                    symlog=self.cfg.env.obs_symlog)
 
     def evaluate(self) -> dict:
         res = self.evaluator.run(self.numpy_policy())
@@ -327,7 +348,7 @@ class Trainer:
         fpb = cfg.collector.frames_per_batch
         last = {}
         try:
-            self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
+            apply_start_schedule(cfg, self.base_env, self.frames)
             t_prev = time.perf_counter()
             for batch in self.collector:
                 t_got = time.perf_counter()
@@ -357,7 +378,7 @@ class Trainer:
                 if last:
                     post.update(succ=f"{last['success']:.2f}", crash=f"{last['crash']:.2f}")
                 bar.set_postfix(post)
-                self.base_env.set_max_start_distance(start_distances(cfg, self.frames))
+                apply_start_schedule(cfg, self.base_env, self.frames)
                 ckpt_due = self.frames // cfg.checkpoint.every_frames > (self.frames - fpb) // cfg.checkpoint.every_frames
                 if ckpt_due or done:
                     ckpt_lib.save_checkpoint(self.run_dir, self.payload(episodes_cut=True), keep=cfg.checkpoint.keep)

@@ -129,6 +129,32 @@ def test_load_policy_matches_torchrl_actor(tmp_path):
         policy(np.zeros((2, 8)))
 
 
+def test_load_policy_with_symlog_inputs_matches_torchrl_actor(tmp_path):
+    """With obs_symlog the actor reads symlog((obs - loc) / scale); the file says so and
+    load_policy reproduces it (files without the key load as before)."""
+    from agents.models import symlog
+
+    torch.manual_seed(1)
+    actor = make_actor(64, init_log_std=-1.0, symlog=True)
+    head = actor.module[0].module
+    loc, scale = torch.randn(9), torch.rand(9) * 5 + 0.1
+    path = tmp_path / "p.pt"
+    save_policy(path, head.mlp, loc, scale, env_id="AsvDocking-v0", env_config={}, train_config={},
+                frames=1, git_revision="abc", symlog=True)
+    policy = load_policy(path)
+    assert policy.info["obs_symlog"] is True and policy.module.symlog
+    obs = (np.random.default_rng(1).normal(size=(64, 9)) * 100).astype(np.float32)
+    normed = (torch.from_numpy(obs) - loc) / scale
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        expected = actor(TensorDict({"observation": normed}, [64]))["action"].numpy()
+        plain = head.mlp(normed).tanh().numpy()
+        via_symlog = head.mlp(symlog(normed)).tanh().numpy()
+    np.testing.assert_allclose(policy(obs), expected, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(via_symlog, expected, rtol=0, atol=1e-6)
+    assert np.abs(plain - expected).max() > 1e-2  # symlog really changes the function
+    assert symlog(torch.tensor([-(np.e - 1), 0.0, np.e - 1])).tolist() == pytest.approx([-1.0, 0.0, 1.0])
+
+
 def test_corrupt_policy_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a torch file")
@@ -240,3 +266,39 @@ def test_config_file_then_overrides(tmp_path):
     f.write_text(json.dumps({"optim": {"lr_typo": 1}}))
     with pytest.raises(ValueError, match="lr_typo"):
         resolve_config(False, str(f))
+
+
+def test_berth_starts_reverse_curriculum():
+    """Berth-start vessels start at rest within the radius and heading spread, clear of the
+    quay; the others draw from the env's sampler; the same seed gives the same starts."""
+    import math
+
+    from agents.config import TrainConfig
+    from agents.torchrl_env import AsvDockingTorchEnv
+    from agents.train import berth_start_schedule
+
+    cfg = TrainConfig()
+    cfg.env.num_envs, cfg.env.near_start_fraction = 4, 0.5
+    mask, radius, spread = berth_start_schedule(cfg, 0)
+    assert mask.tolist() == [True, True, False, False] and radius == 15.0 and spread == pytest.approx(math.radians(30))
+    assert berth_start_schedule(cfg, 10**9)[1:] == (60.0, pytest.approx(math.pi))
+    env = AsvDockingTorchEnv(4)
+    env.set_berth_starts(mask, radius, spread)
+    firsts = []
+    for rep in range(2):
+        env.set_seed(3)
+        td = env.reset()
+        starts = env.vec.starts.copy()
+        firsts.append(starts)
+        for _ in range(3):
+            d = np.hypot(starts[:2, 0], starts[:2, 1])
+            assert np.all((d >= 4.0) & (d <= 15.0)) and np.all(np.abs(starts[:2, 2]) <= spread)
+            assert np.all(starts[:2, 3:] == 0.0)
+            assert np.all(np.hypot(starts[2:, 0], starts[2:, 1]) >= 30.0)  # the env's own sampler
+            assert np.all(td["observation"][:2, 7].numpy() > 2.0)  # d_o: clear of the quay
+            td = env.reset()
+            starts = env.vec.starts.copy()
+    np.testing.assert_array_equal(firsts[0], firsts[1])
+    with pytest.raises(ValueError, match="radius"):
+        env.set_berth_starts(mask, 3.0, 0.1)
+    env.close()

@@ -126,7 +126,19 @@ def bench_single(seconds: float, seed: int, compiled: bool = True) -> float:
         _kernels.STEP_AVAILABLE = available
 
 
-def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32) -> float:
+def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32, compiled: bool = True) -> float:
+    """``compiled=False``: the Python reference path (``DockingEpisodes.step_python``), same env."""
+    from envs import _kernels
+
+    available = _kernels.STEP_AVAILABLE
+    _kernels.STEP_AVAILABLE = available and compiled
+    try:
+        return _batched_rate(n, seconds, seed, hulls_per_model)
+    finally:
+        _kernels.STEP_AVAILABLE = available
+
+
+def _batched_rate(n: int, seconds: float, seed: int, hulls_per_model: int) -> float:
     from envs.batched import AsvDockingVectorEnv
 
     vec = AsvDockingVectorEnv(n, hulls_per_model=hulls_per_model)
@@ -216,6 +228,11 @@ def main(argv: list[str] | None = None) -> int:
         rows.append([f"batched env, {n} vessels, vessel-steps/s", f"{batched[n]:,.0f}",
                      f"goal ≥ {GOAL_BATCHED:,}: {'PASS' if batched[n] >= GOAL_BATCHED else 'FAIL'}; "
                      f"{batched[n] / single:.2f}× single"])
+    if compiled is not None:
+        n_ref = sizes[len(sizes) // 2]
+        reference = bench_batched(n_ref, seconds, args.seed, compiled=False)
+        rows.append([f"batched env, {n_ref} vessels, Python reference path, vessel-steps/s", f"{reference:,.0f}",
+                     f"the same trajectories; compiled = {batched[n_ref] / reference:.2f}×"])
     n_big = sizes[-1]
     for k in ((2,) if args.quick else (16, 64, 256)):
         rate = bench_batched(n_big, seconds, args.seed, hulls_per_model=k)

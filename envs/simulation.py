@@ -394,6 +394,11 @@ class HarbourSimulation:
         dist, _ = self.nearest_obstacle([hull])
         return float(dist[0])
 
+    def __reduce_ex__(self, protocol):
+        # The compiled kernels hold raw MjModel/MjData and array addresses: a copy would step the original.
+        raise TypeError("a HarbourSimulation cannot be copied or pickled (its kernels hold raw MuJoCo and array "
+                        "addresses); build a new one with the same arguments")
+
     def close(self) -> None:
         hydro, self.hydro = getattr(self, "hydro", None), None
         if hydro is not None:

@@ -168,3 +168,16 @@ def test_gym_env_step_equals_python_path(monkeypatch):
     assert ended >= 1
     for env in envs_:
         env.close()
+
+
+def test_simulation_refuses_copies():
+    """A deep copy would keep the original's addresses (and step it): refused loudly."""
+    import copy
+    import pickle
+
+    sim = DockingConfig().build(1).sim
+    with pytest.raises(TypeError, match="cannot be copied"):
+        copy.deepcopy(sim)
+    with pytest.raises(TypeError, match="cannot be copied"):
+        pickle.dumps(sim)
+    sim.close()

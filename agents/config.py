@@ -68,6 +68,12 @@ class EnvConfig:
     # (reverse curriculum, agents.torchrl_env.set_berth_starts): radius near_start_radius0 →
     # near_start_distance, heading within ±near_start_heading0 → ±180° of the berth's, over
     # near_curriculum_frames. Evaluation never uses them.
+    # Failure replay: after replay_after_frames, the next replay_fraction of the vessels (after
+    # the near-start ones) restart from starts of recent failed episodes (agents.torchrl_env):
+    # the hard starts (behind the piers) come back until they are solved.
+    replay_fraction: float = 0.0
+    replay_after_frames: int = 2_000_000
+    replay_capacity: int = 1024
     berth_starts: bool = False
     near_start_radius0: float = 15.0  # m
     near_start_heading0: float = 30.0  # deg
@@ -108,6 +114,14 @@ class LossConfig:
     # State-independent log std of the Gaussian before the tanh. -1 (σ 0.37), not -0.5: with σ 0.6 the
     # stochastic policy docked in training while tanh(μ) did not (it relied on the noise).
     init_log_std: float = -1.0
+    # Annealed cap on the log std: from init_log_std at std_anneal_start frames to final_log_std
+    # std_anneal_frames later (0 = off, the std is learned freely). Why: f1, f2 map [-1, 0, 1] to
+    # [-70, 0, 100] kN, so zero-mean action noise pushes ahead on average (σ 0.37: +4.4 kN per
+    # azimuth); the stochastic policy used that push for its last metres and tanh(μ) stalled
+    # ~10 m short of the berth (run s2-c-seed13: 64-82 % docked in training, 0-12 % deterministic).
+    std_anneal_start: int = 0
+    std_anneal_frames: int = 0
+    final_log_std: float = -2.3  # σ 0.10 (bias +1.2 kN per azimuth)
     hidden: int = 400  # actor 9 -> hidden -> hidden -> 5 and critic 9 -> hidden -> hidden -> 1 (paper §II-B)
 
 
@@ -163,12 +177,19 @@ class TrainConfig:
         need(c.loss.entropy_coeff >= 0, "loss.entropy_coeff", ">= 0")
         need(c.loss.loss_critic_type in ("l1", "l2", "smooth_l1"), "loss.loss_critic_type", "l1, l2, smooth_l1")
         need(c.loss.hidden >= 1, "loss.hidden", "integer >= 1")
+        need(c.loss.std_anneal_start >= 0 and c.loss.std_anneal_frames >= 0, "loss.std_anneal_frames",
+             ">= 0 (and loss.std_anneal_start >= 0)")
+        need(-5.0 <= c.loss.final_log_std <= 2.0, "loss.final_log_std", "[-5, 2] (the log std's clamp)")
         need(c.env.reward_scale > 0, "env.reward_scale", "> 0")
         need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")
         need(c.env.curriculum_start_distance > 0, "env.curriculum_start_distance", "> 0 m")
         need(0 <= c.env.near_start_fraction <= 1, "env.near_start_fraction", "[0, 1]")
+        need(0 <= c.env.replay_fraction <= 1 - c.env.near_start_fraction, "env.replay_fraction",
+             f"[0, 1 - env.near_start_fraction = {1 - c.env.near_start_fraction}]")
+        need(c.env.replay_capacity >= 1 and c.env.replay_after_frames >= 0, "env.replay_capacity",
+             ">= 1 (and env.replay_after_frames >= 0)")
         need(c.env.near_start_distance > 4, "env.near_start_distance", "> 4 m")
         need(4 < c.env.near_start_radius0 <= c.env.near_start_distance, "env.near_start_radius0",
              f"(4 m, env.near_start_distance = {c.env.near_start_distance}]")

@@ -38,6 +38,7 @@ class GaussianHead(nn.Module):
         self.mlp = MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=[hidden, hidden],
                        activation_class=nn.ReLU)
         self.log_std = nn.Parameter(torch.full((ACT_DIM,), float(init_log_std)))
+        self.max_log_std = 2.0  # an annealed cap may lower it (agents.train.log_std_cap)
         # Small last layer: the initial policy starts near tanh(0) = 0 with little bias.
         last = self.mlp[-1]
         nn.init.orthogonal_(last.weight, gain=0.01)
@@ -45,7 +46,7 @@ class GaussianHead(nn.Module):
 
     def forward(self, obs: torch.Tensor):
         loc = self.mlp(symlog(obs) if self.symlog else obs).float()  # fp32 even under bf16 autocast (the log-probs need it)
-        scale = self.log_std.clamp(-5.0, 2.0).exp().expand_as(loc)
+        scale = self.log_std.clamp(-5.0, self.max_log_std).exp().expand_as(loc)
         return loc, scale
 
 

@@ -8,7 +8,7 @@ parallel approach; these terms reward exactly that, without changing which
 outcome counts as docked:
 
     Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
-           - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near))
+           - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near)) - k_obstacle · exp(-d_o / ℓ_o)
     r'   = r + scale · (Φ(s') - Φ(s))        (Ng et al. 1999 with γ = 1)
 
 with ``d_t`` the distance from the CG to a target ``offset`` metres from the
@@ -22,6 +22,12 @@ The last term pulls k_near per metre at the berth, fading beyond ℓ_near: witho
 the pull of the final metres (0.1-0.2 /m at 0.1-0.3 m/s, ~0.005 per step) was lost in
 the critic's noise and the deterministic policy parked 10-15 m off the berth (run
 s2-a-seed11 at 1.2 M frames).
+
+The obstacle term is a soft wall before the hard one (contact = crash, -50): with
+k_obstacle 2, ℓ_o 5 m it pushes 0.27 /m at d_o = 2 m, and costs 0.47 at the berth
+(d_o = 7.2 m); it refunds what it took when the hull moves away, so it cannot be farmed.
+Without it the policy scraped the quay at 0.1-0.5 m/s 7-15 m from the berth (run
+s2-c-seed13 at 4.4 M frames: 54 % crashes, most of them there).
 
 Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
 is already aligned and slow they pull *away* from the berth by up to
@@ -51,11 +57,13 @@ class ShapingParams:
     length: float = 20.0  # m
     k_near: float = 0.0  # 1/m at the berth
     near_length: float = 15.0  # m
+    k_obstacle: float = 0.0  # potential at contact (d_o = 0)
+    obstacle_length: float = 5.0  # m
     scale: float = 1.0
 
     @property
     def active(self) -> bool:
-        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near))
+        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near, self.k_obstacle))
 
 
 def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
@@ -68,6 +76,8 @@ def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
     phi = -p.k_dist * d - (p.k_heading * psi.abs() / torch.pi + p.k_speed * torch.hypot(u, v)) * near
     if p.k_near:
         phi = phi - p.k_near * p.near_length * (1.0 - torch.exp(-d / p.near_length))
+    if p.k_obstacle:
+        phi = phi - p.k_obstacle * torch.exp(-obs[..., 7].clamp(min=0.0) / p.obstacle_length)
     return phi.unsqueeze(-1)
 
 

@@ -62,6 +62,9 @@ class AsvDockingTorchEnv(EnvBase):
             shape=(n,), device=device)
         self._pending_seed: int | None = None
         self._berth_starts: tuple[np.ndarray, float, float] | None = None
+        self._replay_mask: np.ndarray | None = None
+        self._replay = np.zeros((0, 6))  # starts of failed episodes, newest last
+        self._replay_capacity = 0
         self._zeros_bool = torch.zeros(n, 1, dtype=torch.bool)
         self._zeros_long = torch.zeros(n, 1, dtype=torch.int64)
 
@@ -84,6 +87,14 @@ class AsvDockingTorchEnv(EnvBase):
             group = self._berth_starts[0] & mask
             if group.any():
                 options["starts"] = [self._draw_berth_start(i) if group[i] else None for i in range(n)]
+        if self._replay_mask is not None and len(self._replay) and (self._replay_mask & mask).any():
+            if seed is not None:
+                self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})  # seeds only
+                seed = None
+            starts = options.get("starts", [None] * n)
+            for i in np.flatnonzero(self._replay_mask & mask):
+                starts[i] = self._replay[int(self.vec._rngs[i].integers(len(self._replay)))].copy()
+            options["starts"] = starts
         obs, _ = self.vec.reset(seed=seed, options=options)
         return TensorDict({
             "observation": torch.from_numpy(obs),
@@ -97,6 +108,10 @@ class AsvDockingTorchEnv(EnvBase):
         action = tensordict.get("action").detach().cpu().numpy()
         obs, reward, terminated, truncated, info = self.vec.step(action)
         outcome = np.fromiter((_OUTCOME_CODE[s] for s in info["outcome"]), dtype=np.int64, count=self.num_envs)
+        if self._replay_capacity and (terminated | truncated).any():
+            failed = (terminated | truncated) & (outcome != _OUTCOME_CODE["docked"]) & self._replay_record
+            if failed.any():
+                self._replay = np.concatenate([self._replay, self.vec.starts[failed]])[-self._replay_capacity:]
         term = torch.from_numpy(terminated).view(-1, 1)
         trunc = torch.from_numpy(truncated).view(-1, 1)
         return TensorDict({
@@ -140,6 +155,26 @@ class AsvDockingTorchEnv(EnvBase):
         if not (np.isfinite(radius) and radius > 4.0) or not (np.isfinite(heading_spread) and heading_spread >= 0):
             raise ValueError(f"need radius > 4 m and heading_spread >= 0 rad, got {radius!r}, {heading_spread!r}")
         self._berth_starts = (mask, float(radius), float(heading_spread))
+
+    def set_replay_starts(self, vessels, capacity: int = 1024, record=None) -> None:
+        """Failure replay: the ``vessels`` (bool mask) restart from a start, drawn uniformly
+        from their own generator, of one of the last ``capacity`` episodes of the ``record``
+        vessels (default: all) that crashed or timed out; the env's sampler until there is one."""
+        masks = []
+        for name, m in (("vessels", vessels), ("record", np.ones(self.num_envs, bool) if record is None else record)):
+            m = np.asarray(m, dtype=bool).reshape(-1)
+            if m.shape != (self.num_envs,):
+                raise ValueError(f"{name} must be a bool mask of shape ({self.num_envs},), got {m.shape}")
+            masks.append(m)
+        if int(capacity) < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity!r}")
+        (self._replay_mask, self._replay_record), self._replay_capacity = masks, int(capacity)
+
+    def replay_state(self) -> np.ndarray:
+        return self._replay.copy()
+
+    def set_replay_state(self, starts) -> None:
+        self._replay = np.asarray(starts, dtype=np.float64).reshape(-1, 6).copy()
 
     def _draw_berth_start(self, i: int) -> np.ndarray:
         _, radius, spread = self._berth_starts

@@ -58,7 +58,7 @@ def seed_everything(seed: int) -> None:
 
 def rng_state(base_env) -> dict:
     return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
-            "vessels": base_env.rng_state()}
+            "vessels": base_env.rng_state(), "replay_starts": base_env.replay_state()}
 
 
 def set_rng_state(base_env, state: dict) -> None:
@@ -66,6 +66,8 @@ def set_rng_state(base_env, state: dict) -> None:
     np.random.set_state(state["numpy"])
     torch.set_rng_state(state["torch"])
     base_env.set_rng_state(state["vessels"])
+    if "replay_starts" in state:
+        base_env.set_replay_state(state["replay_starts"])
 
 
 def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
@@ -90,10 +92,30 @@ def berth_start_schedule(cfg: TrainConfig, frames: int) -> tuple[np.ndarray, flo
     return mask, radius, spread
 
 
-def apply_start_schedule(cfg: TrainConfig, base_env, frames: int) -> None:
+def apply_start_schedule(cfg: TrainConfig, base_env, frames: int, head=None) -> None:
+    """Every schedule that depends on frames: start distances, berth starts, the std cap."""
     base_env.set_max_start_distance(start_distances(cfg, frames))
+    if head is not None:
+        head.max_log_std = log_std_cap(cfg, frames)
     if cfg.env.berth_starts:
         base_env.set_berth_starts(*berth_start_schedule(cfg, frames))
+    e = cfg.env
+    if e.replay_fraction > 0 and frames >= e.replay_after_frames:
+        k0 = int(round(e.near_start_fraction * e.num_envs))
+        mask = np.zeros(e.num_envs, dtype=bool)
+        mask[k0: k0 + int(round(e.replay_fraction * e.num_envs))] = True
+        record = np.ones(e.num_envs, dtype=bool)
+        record[:k0] = False  # near starts are not the hard ones
+        base_env.set_replay_starts(mask, e.replay_capacity, record)
+
+
+def log_std_cap(cfg: TrainConfig, frames: int) -> float:
+    """Upper bound on the actor's log std after ``frames`` (loss.std_anneal_*; 2.0 = no cap)."""
+    c = cfg.loss
+    if c.std_anneal_frames <= 0:
+        return 2.0
+    frac = min(1.0, max(0.0, (frames - c.std_anneal_start) / c.std_anneal_frames))
+    return c.init_log_std + frac * (c.final_log_std - c.init_log_std)
 
 
 def start_distances(cfg: TrainConfig, frames: int) -> np.ndarray:
@@ -186,7 +208,7 @@ class Trainer:
             self.wall_prev = float(resume_payload.get("wall_s", 0.0))
             self.history = list(resume_payload.get("history", []))
             self.best_score = float(resume_payload.get("best_score", -math.inf))
-            apply_start_schedule(cfg, self.base_env, self.frames)
+            apply_start_schedule(cfg, self.base_env, self.frames, getattr(self, 'head', None))
             set_rng_state(self.base_env, resume_payload["rng"])
             self.collector.reset()  # what the uninterrupted run did right after writing this checkpoint
 
@@ -255,7 +277,7 @@ class Trainer:
         torch.set_num_threads(cfg.collector.threads)
         stats = {k: v / steps for k, v in sums.items()}
         stats["lr"] = lr
-        stats["action_std"] = float(self.head.log_std.detach().clamp(-5, 2).exp().mean())
+        stats["action_std"] = float(self.head.log_std.detach().clamp(-5, self.head.max_log_std).exp().mean())
         return stats
 
     @staticmethod
@@ -348,7 +370,7 @@ class Trainer:
         fpb = cfg.collector.frames_per_batch
         last = {}
         try:
-            apply_start_schedule(cfg, self.base_env, self.frames)
+            apply_start_schedule(cfg, self.base_env, self.frames, getattr(self, 'head', None))
             t_prev = time.perf_counter()
             for batch in self.collector:
                 t_got = time.perf_counter()
@@ -378,7 +400,7 @@ class Trainer:
                 if last:
                     post.update(succ=f"{last['success']:.2f}", crash=f"{last['crash']:.2f}")
                 bar.set_postfix(post)
-                apply_start_schedule(cfg, self.base_env, self.frames)
+                apply_start_schedule(cfg, self.base_env, self.frames, getattr(self, 'head', None))
                 ckpt_due = self.frames // cfg.checkpoint.every_frames > (self.frames - fpb) // cfg.checkpoint.every_frames
                 if ckpt_due or done:
                     ckpt_lib.save_checkpoint(self.run_dir, self.payload(episodes_cut=True), keep=cfg.checkpoint.keep)
@@ -467,8 +489,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         cfg = TrainConfig.from_dict(payload["config"])
         changed = cfg.override(args.overrides) if args.overrides else cfg
+        # Also the std schedule: a documented continuation with a lower exploration noise.
         allowed = {"collector.total_frames", "logging.progress_bar", "logging.eval_every_frames",
-                   "checkpoint.every_frames", "checkpoint.keep"}
+                   "checkpoint.every_frames", "checkpoint.keep", "loss.std_anneal_start",
+                   "loss.std_anneal_frames", "loss.final_log_std"}
         for item in args.overrides:
             if item.split("=", 1)[0] not in allowed:
                 raise SystemExit(f"on --resume only {sorted(allowed)} may be overridden, got {item!r}")

@@ -220,6 +220,10 @@ def test_near_field_potential_term():
     assert at(1e4) == pytest.approx(-0.4 * 15.0)
     assert at(40.0) - at(41.0) < 0.1 * (at(0.0) - at(1.0))  # fades beyond ℓ_near
     assert ShapingParams(k_near=0.4).active and not ShapingParams().active
+    q = ShapingParams(k_obstacle=2.0, obstacle_length=5.0)
+    wall = lambda d_o: potential(torch.tensor([[0.0, -50.0, 0, 0, 0, 0, 0, d_o, 0]], dtype=torch.float64), q).item()  # noqa: E731
+    assert wall(0.0) == pytest.approx(-2.0) and wall(-1.0) == wall(0.0)  # penetration counts as contact
+    assert wall(7.2) == pytest.approx(-2.0 * np.exp(-7.2 / 5.0)) and wall(1000.0) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_start_distances_keep_a_share_of_near_starts():
@@ -301,4 +305,51 @@ def test_berth_starts_reverse_curriculum():
     np.testing.assert_array_equal(firsts[0], firsts[1])
     with pytest.raises(ValueError, match="radius"):
         env.set_berth_starts(mask, 3.0, 0.1)
+    env.close()
+
+
+def test_log_std_cap_schedule_bounds_the_exploration_noise():
+    from agents.config import TrainConfig
+    from agents.models import GaussianHead
+    from agents.train import log_std_cap
+
+    cfg = TrainConfig()
+    assert log_std_cap(cfg, 10**7) == 2.0  # off by default: the std is learned freely
+    cfg.loss.std_anneal_start, cfg.loss.std_anneal_frames, cfg.loss.final_log_std = 1000, 2000, -2.0
+    assert log_std_cap(cfg, 0) == log_std_cap(cfg, 1000) == cfg.loss.init_log_std == -1.0
+    assert log_std_cap(cfg, 2000) == pytest.approx(-1.5) and log_std_cap(cfg, 10**6) == -2.0
+    head = GaussianHead(8, init_log_std=-0.5)
+    head.max_log_std = log_std_cap(cfg, 2000)
+    _, scale = head(torch.zeros(3, 9))
+    assert torch.allclose(scale, torch.full_like(scale, float(np.exp(-1.5))))
+    cfg.loss.final_log_std = -9.0
+    with pytest.raises(ValueError, match="final_log_std"):
+        cfg.validate()
+
+
+def test_failure_replay_restarts_from_failed_starts():
+    """Replay vessels restart from starts of episodes that failed on the recording vessels."""
+    from agents.torchrl_env import AsvDockingTorchEnv
+
+    env = AsvDockingTorchEnv(4, kwargs={"max_episode_steps": 3})
+    env.set_replay_starts(np.array([False, False, True, True]), capacity=8,
+                          record=np.array([True, True, False, False]))
+    env.set_seed(0)
+    td = env.reset()
+    assert len(env.replay_state()) == 0
+    first = env.vec.starts.copy()
+    for _ in range(3):  # every episode times out after 3 steps
+        td = env.step(td.set("action", torch.zeros(4, 5)))["next"]
+    assert td["done"].all()
+    buf = env.replay_state()
+    np.testing.assert_array_equal(buf, first[:2])  # only the recording vessels' failed starts
+    td = env.reset(td.set("_reset", td["done"].clone()))
+    now = env.vec.starts
+    for i in (2, 3):
+        assert any(np.array_equal(now[i], b) for b in buf)
+    assert not any(np.array_equal(now[0], b) for b in buf)  # vessel 0 drew a fresh start
+    env.set_replay_state(np.zeros((0, 6)))
+    assert env.replay_state().shape == (0, 6)
+    with pytest.raises(ValueError, match="capacity"):
+        env.set_replay_starts(np.ones(4, bool), capacity=0)
     env.close()

@@ -1,11 +1,9 @@
 """Optional potential-based reward shaping for docking (a TorchRL transform; off by default).
 
-Why: in AsvDocking-v0 the berth point lies 5.5 m from the quay face, so with the
-10 m beam the hull clears the quay by only ~0.7 m at the exact berth pose, and
-already touches it (a crash, -50) at a 5° heading error there. The env's own
-progress potential pulls straight at that point. Docking needs an aligned, slow,
-parallel approach; these terms reward exactly that, without changing which
-outcome counts as docked:
+Why: the env's own progress potential pulls straight at the berth point (0.1 /m);
+docking needs an aligned, slow approach that ends in a 3 m / 10° / 0.5 m/s box 7 m
+off the quay, and the last metres pay almost nothing per step. These terms reward
+exactly that, without changing which outcome counts as docked:
 
     Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
            - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near)) - k_obstacle · exp(-d_o / ℓ_o)

@@ -115,7 +115,8 @@ def report_md(sc: dict, info: dict, prov: dict) -> str:
 
 def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path | None = None,
                   run_dir: Path | None = None, workers: int = 2, n: int | None = None,
-                  overrides: list[str] | None = None, command: list[str] | None = None, log=print) -> dict:
+                  overrides: list[str] | None = None, command: list[str] | None = None, log=print,
+                  save_rollouts: Path | None = None) -> dict:
     """Distil, evaluate on the fixed starts, write the report; returns the scores (with ``info``)."""
     from bench import distill as dl
     from bench import starts as starts_lib
@@ -166,7 +167,15 @@ def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path |
     write_json(out.with_suffix(".json"), {"provenance": prov, **sc})
     write_atomic(out, report_md(sc, sc["info"], prov))
     (out.parent / out.stem).mkdir(parents=True, exist_ok=True)  # beside the report, for any --out
-    tree.save(out.parent / out.stem / f"tree_{_teacher_tag(policy)}.json")
+    tree_path = out.parent / out.stem / f"tree_{_teacher_tag(policy)}.json"
+    tree.save(tree_path)
+    if save_rollouts is not None:  # what `dockbench evaluate --save-rollouts` writes: figures read it
+        save_rollouts = Path(save_rollouts)
+        save_rollouts.mkdir(parents=True, exist_ok=True)
+        ro_p.save(save_rollouts / "rollouts_policy.npz")
+        ro_t.save(save_rollouts / "rollouts_tree.npz")
+        scores_lib.write(save_rollouts, sc, {**prov, "policy": str(policy), "tree": str(tree_path)},
+                         title=f"{cfg.env_id}: tree vs policy on {count} starts (from the benchmark)")
     log(f"wrote {out} ({sc['info']['timing_s']['total']:.0f} s)")
     return sc
 
@@ -180,13 +189,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run-dir", default=None, help="distillation run directory (default beside the report)")
     p.add_argument("--n", type=int, default=None, help="fixed starts to use (default 1000; --quick 20)")
     p.add_argument("--workers", type=int, default=2, help="processes for the rollouts (default 2)")
+    p.add_argument("--save-rollouts", default=None, metavar="DIR",
+                   help="also write both runs' rollouts + scores.json to DIR (dockbench explain --eval-dir DIR)")
     p.add_argument("overrides", nargs="*", help="DistillConfig key=value overrides (e.g. rounds=4)")
     args = p.parse_args(argv)
     cmd = ["dockbench", "benchmark", *(argv if argv is not None else sys.argv[1:])]
     try:
         run_benchmark(args.policy, quick=args.quick, out=Path(args.out) if args.out else None,
                       run_dir=Path(args.run_dir) if args.run_dir else None, workers=args.workers, n=args.n,
-                      overrides=args.overrides, command=cmd)
+                      overrides=args.overrides, command=cmd,
+                      save_rollouts=Path(args.save_rollouts) if args.save_rollouts else None)
     except ValueError as exc:
         print(f"dockbench benchmark: {exc}", file=sys.stderr)
         return 2

@@ -22,8 +22,21 @@ from lmt import LinearModelTree  # noqa: E402
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "benchmark.md"
     sc = bm.run_benchmark("scripted", quick=True, out=out, workers=1, log=None,
-                          command=["dockbench", "benchmark", "--quick"])
+                          command=["dockbench", "benchmark", "--quick"], save_rollouts=out.parent / "rollouts")
     return out, sc
+
+
+def test_saved_rollouts_are_the_scored_runs(quick):
+    """--save-rollouts writes what `dockbench evaluate --save-rollouts` does (figures read it):
+    rescoring the saved rollouts gives the report's numbers, scores.json names policy and tree."""
+    out, sc = quick
+    d = out.parent / "rollouts"
+    ro_p, ro_t = ev.Rollouts.load(d / "rollouts_policy.npz"), ev.Rollouts.load(d / "rollouts_tree.npz")
+    again = scores.score(ro_p, ro_t, cut=800)
+    assert again["crash_gap_points"] == pytest.approx(sc["crash_gap_points"])
+    prov = json.loads((d / "scores.json").read_text())["provenance"]
+    assert prov["policy"] == "scripted" and prov["tree"].endswith(".json")
+    assert LinearModelTree.load(prov["tree"]).get_n_leaves() == sc["info"]["tree"]["n_leaves"]
 
 
 def test_quick_benchmark_writes_table_i_beside_the_paper(quick):

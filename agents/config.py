@@ -34,7 +34,7 @@ class EnvConfig:
     """Which environment and how many vessels step together in the batched env."""
 
     env_id: str = "AsvDocking-v0"
-    num_envs: int = 64  # vessels in one MuJoCo model (AsvDockingVectorEnv)
+    num_envs: int = 128  # vessels stepped together (AsvDockingVectorEnv, 32 hulls per MuJoCo model)
     kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
     # DockingTask overrides (reward weights only; tolerances untouched), passed as task=DockingTask(**task).
     # c_proximity 0.05 -> 0.01: the env's per-step quay-proximity penalty (~0.03/step running
@@ -43,7 +43,8 @@ class EnvConfig:
     # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth point.
     shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.1, "k_heading": 1.0,
                                                    "k_speed": 0.5, "length": 20.0,
-                                                   "k_near": 0.4, "near_length": 15.0})
+                                                   "k_near": 0.4, "near_length": 15.0,
+                                                   "k_obstacle": 2.0, "obstacle_length": 5.0})
     reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
@@ -57,7 +58,7 @@ class EnvConfig:
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.
-    curriculum_frames: int = 2_000_000
+    curriculum_frames: int = 1_500_000
     curriculum_start_distance: float = 80.0
     # Near starts: this share of the vessels always starts within near_start_distance of the
     # berth (the env's min_start_distance, 30 m, still applies), so that the last tens of metres
@@ -71,8 +72,8 @@ class EnvConfig:
     # Failure replay: after replay_after_frames, the next replay_fraction of the vessels (after
     # the near-start ones) restart from starts of recent failed episodes (agents.torchrl_env):
     # the hard starts (behind the piers) come back until they are solved.
-    replay_fraction: float = 0.0
-    replay_after_frames: int = 2_000_000
+    replay_fraction: float = 0.15
+    replay_after_frames: int = 1_500_000
     replay_capacity: int = 1024
     berth_starts: bool = False
     near_start_radius0: float = 15.0  # m
@@ -82,7 +83,7 @@ class EnvConfig:
 
 @dataclass
 class CollectorConfig:
-    frames_per_batch: int = 8192  # = num_envs x steps per vessel per batch (64 x 128)
+    frames_per_batch: int = 16384  # = num_envs x steps per vessel per batch (128 x 128)
     total_frames: int = 6_000_000
     threads: int = 1  # torch threads while collecting (env + policy inference)
 
@@ -94,7 +95,7 @@ class OptimConfig:
     eps: float = 1e-5  # Adam epsilon
     max_grad_norm: float = 0.5  # clipped separately for the actor and the critic parameters
     epochs: int = 5  # passes over each batch
-    minibatch_size: int = 1024
+    minibatch_size: int = 2048
     threads: int = 2  # torch threads while optimising
     # bf16 autocast for the learner's matmuls (AMX/AVX-512-BF16 CPUs: ~2x faster updates);
     # network outputs are cast back to fp32 before log-probs and losses. Collection,

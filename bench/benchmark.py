@@ -88,6 +88,14 @@ def goals_md(sc: dict) -> str:
     return markdown_table(["what", "paper", "goal", "ours", "verdict"], rows)
 
 
+def _rel(path) -> str:
+    """A path as the report shows it: relative to the repository when inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except (ValueError, OSError):
+        return str(path)
+
+
 def report_md(sc: dict, info: dict, prov: dict) -> str:
     tree = info["tree"]
     t = info["timing_s"]
@@ -95,11 +103,11 @@ def report_md(sc: dict, info: dict, prov: dict) -> str:
         "# dockbench benchmark: the policy distilled into a linear model tree", "",
         *(["**Quick smoke run (`--quick`): tiny data and short episodes; not the benchmark.**", ""]
           if info.get("quick") else []),
-        f"Teacher: `{info['policy']}`; env {sc['env_id']}; {sc['episodes']} fixed starts "
-        f"(`{info['starts_path']}`, seed {info['starts_seed']}, SHA-256 {info['starts_sha256'][:12]}…). "
+        f"Teacher: `{_rel(info['policy'])}`; env {sc['env_id']}; {sc['episodes']} fixed starts "
+        f"(`{_rel(info['starts_path'])}`, seed {info['starts_seed']}, SHA-256 {info['starts_sha256'][:12]}…). "
         f"Tree: {tree['n_leaves']} leaves (max {tree['max_leaves']}, the paper's 681), depth "
         f"{tree['depth_min']}-{tree['depth_max']}, fitted on {tree['n_fit']:,} states after "
-        f"{tree['rounds']} data rounds (`{info['run_dir']}`).", "",
+        f"{tree['rounds']} data rounds (`{_rel(info['run_dir'])}`).", "",
         "## Goals (SPEC §5)", "", goals_md(sc), "",
     ]
     body = scores_lib.to_markdown(sc).split("\n", 1)[1]  # its sections, without its title

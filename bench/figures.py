@@ -281,8 +281,9 @@ def fig_tree_path(tree, x: np.ndarray, policy_action: np.ndarray, out: Path, dpi
         for c in range(5))
     ax.text(0.66, 0.0, table, fontsize=9, va="top", ha="left", family="monospace",
             bbox=dict(boxstyle="round,pad=0.4", facecolor="white", edgecolor="0.5"))
-    ax.text(0.66, -3.4, f"ALARM: |tree − policy| > (" + ", ".join(f"{v:.3g}" for v in m.threshold)
-            + ") kN/deg", fontsize=8, va="top", ha="left")
+    ax.text(0.66, -3.4, ("ALARM on this step" if m.alarm else "no alarm on this step")
+            + "\nalarm when |tree − policy| > " + ", ".join(f"{v:.3g}" for v in m.threshold)
+            + "\n(kN, kN, kN, deg, deg for f1, f2, f3, α1, α2)", fontsize=8, va="top", ha="left")
     colors = plt.get_cmap("tab10").colors
     order = np.arange(9)
     for c in range(5):
@@ -426,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     dflt = {} if a.quick else _defaults_from_scores(ev_dir)
     policy_spec = a.policy or dflt.get("policy") or "scripted"
     policy, _ = load_teacher(policy_spec)
-    policy_name = "scripted teacher" if policy_spec == "scripted" else Path(policy_spec).stem
+    policy_name = "scripted teacher" if policy_spec == "scripted" else f"PPO, {Path(policy_spec).name}"
     if a.quick and a.tree is None:
         tree, tree_name = quick_tree(policy, seed=a.seed), "quick tree"
     else:

@@ -49,6 +49,7 @@ import dataclasses
 import io
 import itertools
 import json
+import math
 import os
 import sys
 import time
@@ -329,7 +330,9 @@ def _num(v, default=float("nan")):
 def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict) -> str:
     from bench._results import markdown_table
 
-    rows = sorted(rows, key=lambda r: (r["env_id"], _num(r["max_leaves"]), r["max_depth"], _num(r["min_samples_leaf"]),
+    # max_depth is "none" (unlimited: sorts last) or an int, from memory or as CSV text
+    rows = sorted(rows, key=lambda r: (r["env_id"], _num(r["max_leaves"]), _num(r["max_depth"], math.inf),
+                                       _num(r["min_samples_leaf"]),
                                        _num(r["rounds"]), _num(r["seed"]), r["rule"]))
     order = [scores_lib.OUTPUTS[j] for j in scores_lib.PAPER_ORDER]
     header = ["env", "seed", "rule", "rounds", "max leaves", "max depth", "min leaf", "leaves", "depth", "fit s",

@@ -356,8 +356,9 @@ def bench(tree, n: int = 20_000, seed: int = 0, repeats: int = 5) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.monitor", description=__doc__.split("\n")[0])
-    p.add_argument("--tree", default="results/_scratch/distill/scripted/tree_004.json",
-                   help="LinearModelTree JSON (9 obs → 5 outputs)")
+    p.add_argument("--tree", default=None,
+                   help="LinearModelTree JSON (9 obs → 5 outputs); default: the newest tree the main "
+                        "benchmark wrote (results/benchmark/tree_*.json)")
     p.add_argument("--bench", action="store_true", help="time Monitor.step; write results/figures/monitor_latency.md")
     p.add_argument("--n", type=int, default=20_000)
     p.add_argument("--seed", type=int, default=0)
@@ -371,6 +372,11 @@ def main(argv: list[str] | None = None) -> int:
     from bench._results import provenance, write_atomic
     from lmt import LinearModelTree
 
+    if a.tree is None:
+        found = sorted(Path("results/benchmark").glob("tree_*.json"), key=lambda q: q.stat().st_mtime)
+        if not found:
+            raise ValueError("no tree: pass --tree T.json or run `dockbench benchmark` first")
+        a.tree = str(found[-1])
     tree = LinearModelTree.load(a.tree)
     r = bench(tree, a.n, a.seed)
     us = lambda ns: f"{ns / 1000:.2f}"

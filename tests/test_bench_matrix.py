@@ -146,3 +146,16 @@ def test_cli_lists_parse_none_and_integers():
     assert mx._list(int)("none,8,12") == [None, 8, 12]
     with pytest.raises(Exception, match="not an integer"):
         mx._list(int)("8,x")
+
+
+def test_summary_sorts_a_mixed_depth_axis(quick):
+    """max_depth is 'none' or an int (CSV text on resume): the summary sorts ints first, 'none' last."""
+    spec, root, rows = quick
+    on_disk = _rows(root / "quick" / "cells.csv")
+    mixed = []
+    for depth in ("none", 12, "8"):
+        for r in on_disk[:1]:
+            mixed.append({**r, "max_depth": depth, "cell": f"{r['cell']}-{depth}"})
+    md = mx.summary_md(spec, mixed, {"command": "x", "git_revision": "y", "date_utc": "z"})
+    lines = [ln for ln in md.splitlines() if ln.startswith("| AsvDocking-v0 |")]
+    assert [ln.split(" | ")[5] for ln in lines] == ["8", "12", "none"]

@@ -136,24 +136,30 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m bench.bench_ppo", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="few frames, one variant (smoke)")
-    p.add_argument("--frames", type=int, default=None, help="frames per configuration (default 163840)")
+    p.add_argument("--frames", type=int, default=None, help="frames per configuration (default 10 batches: 163840)")
     p.add_argument("--eval-episodes", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sb3", action="store_true")
     p.add_argument("--out", default=str(ROOT / "results" / "ppo"))
     args = p.parse_args(argv)
-    frames = args.frames or (16384 if args.quick else 163840)
+    from agents.config import TrainConfig
+
+    fpb = TrainConfig().collector.frames_per_batch
+    frames = args.frames or (2 * fpb if args.quick else 10 * fpb)
+    if frames < 2 * fpb:
+        raise SystemExit(f"--frames must be >= 2 batches ({2 * fpb}): the first batch is not timed")
     ev_n = 8 if args.quick else args.eval_episodes
-    variants = [("TorchRL (defaults: 64 vessels x 128 steps, collect 1 thread, learn 2 threads)", []),
+    variants = [("TorchRL (defaults: 128 vessels x 128 steps, collect 1 thread, learn 2 threads)", []),
                 ("TorchRL, learn 1 thread", ["optim.threads=1"]),
                 ("TorchRL, learn 2 threads + bf16 autocast", ["optim.autocast_bf16=true"]),
-                ("TorchRL, 32 vessels x 128 steps", ["env.num_envs=32", "collector.frames_per_batch=4096"])]
+                ("TorchRL, 64 vessels x 128 steps (minibatch 1024)",
+                 ["env.num_envs=64", "collector.frames_per_batch=8192", "optim.minibatch_size=1024"])]
     if args.quick:
         variants = variants[:1]
     results = []
     # Untimed warm-up: numba kernels of the env, MuJoCo model compilation and torch's first
     # kernels otherwise land in whichever configuration runs first.
-    torchrl_run(2 * 8192, ["logging.eval_episodes=2"], 2, args.seed)
+    torchrl_run(2 * fpb, ["logging.eval_episodes=2"], 2, args.seed)
     for name, ov in variants:
         r = torchrl_run(frames, ov, ev_n, args.seed)
         results.append({"name": name, "overrides": ov, **r})

@@ -28,7 +28,7 @@ Run:  python -m bench.explainers [--quick] [--policy PATH] [--tree PATH] [--out 
       ``agreement.json`` in ``--out``, and with ``--save-attributions`` ``attributions.npz``
       (the states, the policy's and the tree's actions, every method's attributions).
 
-Tree: ``--tree``; else the main benchmark's tree for this policy
+Tree: ``--tree``; else (not with ``--quick``) the main benchmark's tree for this policy
 (``results/benchmark/tree_<policy stem>_<sha256[:10]>.json``, bench/benchmark.py); else a
 tree is fitted here (the distillation's tree settings, ``bench.distill``) on the policy's
 own states from a seeded half of the episodes, and the other half supplies the explained
@@ -392,7 +392,8 @@ def run(policy_path: str | Path, tree_path: str | Path | None, s: Settings, log=
         ro, smeta, t_roll = collect(policy, s, log)
         E = ro.n_episodes
         perm = rng.permutation(E)
-        if tree_path is None and benchmark_tree_path(policy_path).is_file():
+        # --quick stays self-contained (tiny episodes: the benchmark's tree would explain other states)
+        if tree_path is None and not s.quick and benchmark_tree_path(policy_path).is_file():
             tree_path = benchmark_tree_path(policy_path)
         fitted = tree_path is None
         if fitted:
@@ -734,7 +735,7 @@ def build_parser(prog: str = "python -m bench.explainers") -> argparse.ArgumentP
                                                          "results/_scratch/explain-quick unless --out")
     p.add_argument("--policy", default=None, help="policy file (default: the shipped agents/trained/policy.pt)")
     p.add_argument("--tree", default=None, help="LinearModelTree JSON (default: the benchmark's tree for this "
-                                                "policy if it exists, else one fitted here)")
+                                                "policy if it exists and not --quick, else one fitted here)")
     p.add_argument("--out", default=None, help="folder for agreement.md/.json (default results/explain)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--starts", type=int, default=None, dest="n_starts", help="fixed starts to roll out (default 1000)")

@@ -25,6 +25,22 @@ QUICK = dict(policy="scripted", max_leaves=[4, 8], rounds=[0, 1], min_samples_le
              distill=DISTILL)
 
 
+def kill_after(n: int):
+    """(exception class, on_cell callback that raises it after n recorded cells, the cells seen):
+    a matrix killed mid-run, as by a signal."""
+    class Kill(Exception):
+        pass
+
+    seen: list[str] = []
+
+    def on_cell(row):
+        seen.append(row["cell"])
+        if len(seen) == n:
+            raise Kill
+
+    return Kill, on_cell, seen
+
+
 def _rows(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
@@ -90,16 +106,7 @@ def test_killed_matrix_resumes_without_duplicate_or_missing_cells(quick, tmp_pat
     shutil.copy(root0 / "quick" / "policy_AsvDocking-v0.npz", out)
     data_stamp = (mx.data_dir(out, "AsvDocking-v0", 0, "failed") / "data_001.npz").stat().st_mtime_ns
 
-    class Kill(Exception):
-        pass
-
-    first = []
-
-    def die_after_two(row):
-        first.append(row["cell"])
-        if len(first) == 2:
-            raise Kill
-
+    Kill, die_after_two, first = kill_after(2)
     with pytest.raises(Kill):
         mx.run_matrix(spec, root=tmp_path, workers=1, log=None, on_cell=die_after_two)
     assert sorted(r["cell"] for r in _rows(out / "cells.csv")) == sorted(first)

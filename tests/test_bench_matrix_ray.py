@@ -15,7 +15,7 @@ import pytest  # noqa: E402
 ray = pytest.importorskip("ray", reason="ray is not installed (the 'ray' extra: pip install -e '.[ray]')")
 
 from bench import matrix as mx  # noqa: E402
-from test_bench_matrix import QUICK  # noqa: E402  (the same tiny data and 2 × 2 cells)
+from test_bench_matrix import QUICK, kill_after  # noqa: E402  (the same tiny data and 2 × 2 cells)
 
 # Columns that measure this machine's speed at that moment, not the cell's result, and the
 # provenance (git revision: other work may commit between the two runs).
@@ -87,16 +87,7 @@ def test_killed_ray_matrix_resumes_without_computing_a_recorded_cell_again(local
     _share(root / "local", out)
     spec = mx.MatrixSpec(name="killed", **QUICK)
 
-    class Kill(Exception):
-        pass
-
-    first = []
-
-    def die_after_two(row):
-        first.append(row["cell"])
-        if len(first) == 2:
-            raise Kill
-
+    Kill, die_after_two, first = kill_after(2)
     with pytest.raises(Kill):
         mx.run_matrix(spec, root=tmp_path, backend="ray", log=None, on_cell=die_after_two)
     assert ray.is_initialized()  # the caller's instance is left running

@@ -55,6 +55,11 @@ class EnvConfig:
     # symlog(z) = sign(z)·log(1 + |z|) of the normalised observation z before actor and critic
     # (agents.models): z reaches ~13 for x̃ at 400 m and ~60 for d_o at the sensor range.
     obs_symlog: bool = False
+    # "env": the actor's tanh output is the env action; "thrust_linear": it spans f1, f2's
+    # [-70, 100] kN linearly (agents.models.thrust_linear), so zero-mean exploration noise is
+    # zero-mean in thrust and tanh(μ) is the controller that was trained (the env's piecewise
+    # map turns noise into a mean forward push). The policy file records the map.
+    action_map: str = "env"
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.
@@ -182,6 +187,7 @@ class TrainConfig:
              ">= 0 (and loss.std_anneal_start >= 0)")
         need(-5.0 <= c.loss.final_log_std <= 2.0, "loss.final_log_std", "[-5, 2] (the log std's clamp)")
         need(c.env.reward_scale > 0, "env.reward_scale", "> 0")
+        need(c.env.action_map in ("env", "thrust_linear"), "env.action_map", "env, thrust_linear")
         need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")

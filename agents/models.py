@@ -24,6 +24,30 @@ def symlog(x: torch.Tensor) -> torch.Tensor:
     return torch.sign(x) * torch.log1p(torch.abs(x))
 
 
+ACTION_MAPS = ("env", "thrust_linear")
+
+
+def thrust_linear(z: torch.Tensor) -> torch.Tensor:
+    """The agent's output z ∈ [-1, 1]^5 → the env's action, linear in *thrust* for f1, f2.
+
+    The env maps f1, f2 ∈ [-1, 0, 1] piecewise to [-70, 0, 100] kN (paper eq. 1), so
+    zero-mean noise on the env action is a mean forward push; here z spans the thrust range
+    linearly (T = 15 + 85 z kN) and is converted to the env's action (T / 100 or T / 70).
+    f3, α1, α2 are symmetric and pass through. Output stays in [-1, 1]."""
+    f = z[..., :2]
+    thrust = 15.0 + 85.0 * f  # kN, [-70, 100]
+    env = torch.where(thrust >= 0, thrust / 100.0, thrust / 70.0)
+    return torch.cat([env, z[..., 2:]], dim=-1)
+
+
+def map_action(z: torch.Tensor, action_map: str) -> torch.Tensor:
+    if action_map == "env":
+        return z
+    if action_map == "thrust_linear":
+        return thrust_linear(z)
+    raise ValueError(f"action_map must be one of {ACTION_MAPS}, got {action_map!r}")
+
+
 class Symlog(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return symlog(x)
@@ -83,10 +107,13 @@ class DeterministicPolicy(nn.Module):
     module and ``TanhNormal.deterministic_sample`` agree to the last bit.
     """
 
-    def __init__(self, mlp: nn.Module, loc: torch.Tensor, scale: torch.Tensor, symlog: bool = False):
+    def __init__(self, mlp: nn.Module, loc: torch.Tensor, scale: torch.Tensor, symlog: bool = False,
+                 action_map: str = "env"):
         super().__init__()
         self.mlp = mlp
         self.symlog = bool(symlog)
+        map_action(torch.zeros(5), action_map)  # validates
+        self.action_map = action_map
         self.register_buffer("loc", loc.detach().clone().reshape(OBS_DIM))
         self.register_buffer("scale", scale.detach().clone().reshape(OBS_DIM))
 
@@ -95,7 +122,8 @@ class DeterministicPolicy(nn.Module):
         if self.symlog:
             x = symlog(x)
         lim = 1.0 - torch.finfo(x.dtype).resolution
-        return self.mlp(x).tanh().clamp(-lim, lim)
+        z = self.mlp(x).tanh().clamp(-lim, lim)
+        return z if self.action_map == "env" else map_action(z, self.action_map)
 
 
 def build_mlp(hidden: int = 400) -> MLP:

@@ -28,7 +28,8 @@ def env_version(env_id: str) -> int:
 
 def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale: torch.Tensor, *,
                 env_id: str, env_config: dict, train_config: dict, frames: int, git_revision: str,
-                evaluation: dict | None = None, command: str | None = None, symlog: bool = False) -> None:
+                evaluation: dict | None = None, command: str | None = None, symlog: bool = False,
+                action_map: str = "env") -> None:
     """Write a policy file atomically (tmp file + rename)."""
     from bench._results import write_atomic
 
@@ -47,6 +48,7 @@ def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale
         "obs_loc": loc.detach().clone().reshape(OBS_DIM).float(),
         "obs_scale": scale.detach().clone().reshape(OBS_DIM).float(),
         "obs_symlog": bool(symlog),  # symlog of the normalised observation before the MLP
+        "action_map": str(action_map),  # fixed map after the tanh (agents.models.map_action)
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -96,7 +98,12 @@ def load_policy(path: str | Path) -> Policy:
     symlog = payload.get("obs_symlog", False)  # absent in files written before it existed
     if not isinstance(symlog, bool):
         raise ValueError(f"{path}: obs_symlog must be true or false, got {symlog!r}")
-    module = DeterministicPolicy(mlp, payload["obs_loc"], payload["obs_scale"], symlog=symlog)
+    action_map = payload.get("action_map", "env")
+    try:
+        module = DeterministicPolicy(mlp, payload["obs_loc"], payload["obs_scale"], symlog=symlog,
+                                     action_map=action_map)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     info = {k: v for k, v in payload.items() if k not in ("mlp_state_dict", "obs_loc", "obs_scale")}
     info["path"] = str(path)
     info["action_dim"], info["obs_dim"] = ACT_DIM, OBS_DIM

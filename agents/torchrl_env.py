@@ -19,11 +19,29 @@ from gymnasium.vector import AutoresetMode
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+from torchrl.envs.transforms import Transform
 
 import envs
 from envs import task as task_lib
 
 _OUTCOME_CODE = {name: code for code, name in enumerate(task_lib.OUTCOME_NAMES)}
+
+
+class ActionMap(Transform):
+    """The agent acts in ``z``; the env gets ``agents.models.map_action(z)`` (e.g. linear in
+    thrust). The collector stores z, so PPO's log-probs are of what the actor sampled."""
+
+    def __init__(self, action_map: str):
+        super().__init__(in_keys_inv=["action"], out_keys_inv=["action"])
+        from .models import map_action
+
+        map_action(torch.zeros(5), action_map)  # validates
+        self.action_map = action_map
+
+    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
+        from .models import map_action
+
+        return map_action(action, self.action_map)
 
 
 def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | None = None,

@@ -161,6 +161,10 @@ class Trainer:
         if shaping.active:
             transforms.append(DockingShaping(shaping))
         transforms += [self.obs_norm, StepCounter()]
+        if cfg.env.action_map != "env":
+            from .torchrl_env import ActionMap
+
+            transforms.append(ActionMap(cfg.env.action_map))
         if cfg.env.reward_scale != 1.0:
             transforms.append(RewardScaling(loc=0.0, scale=cfg.env.reward_scale))
         self.env = TransformedEnv(self.base_env, Compose(*transforms))
@@ -230,7 +234,8 @@ class Trainer:
     def deterministic_policy(self):
         from .models import DeterministicPolicy
 
-        return DeterministicPolicy(self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, symlog=self.cfg.env.obs_symlog)
+        return DeterministicPolicy(self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, symlog=self.cfg.env.obs_symlog,
+                                   action_map=self.cfg.env.action_map)
 
     def numpy_policy(self):
         module = self.deterministic_policy()
@@ -311,7 +316,7 @@ class Trainer:
         save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=self.cfg.env.env_id,
                     env_config=vec_cfg, train_config=self.cfg.to_dict(), frames=self.frames,
                     git_revision=git_revision(), evaluation=evaluation, command=self.command,
-                    symlog=self.cfg.env.obs_symlog)
+                    symlog=self.cfg.env.obs_symlog, action_map=self.cfg.env.action_map)
 
     def evaluate(self) -> dict:
         res = self.evaluator.run(self.numpy_policy())

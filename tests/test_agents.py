@@ -353,3 +353,30 @@ def test_failure_replay_restarts_from_failed_starts():
     with pytest.raises(ValueError, match="capacity"):
         env.set_replay_starts(np.ones(4, bool), capacity=0)
     env.close()
+
+
+def test_thrust_linear_action_map():
+    """z ↦ env action: f1, f2 linear in thrust over [-70, 100] kN (zero-mean noise in z is
+    zero-mean thrust), the rest untouched; the policy file and the training transform apply it."""
+    from envs import vessel
+    from agents.models import DeterministicPolicy, map_action, thrust_linear
+    from agents.torchrl_env import ActionMap
+
+    z = torch.tensor([[-1.0, 1.0, 0.3, -0.4, 0.9], [0.0, -15 / 85, -1.0, 1.0, 0.0]], dtype=torch.float64)
+    a = thrust_linear(z)
+    expected = 15.0 + 85.0 * z[:, :2].numpy()  # kN
+    np.testing.assert_allclose(vessel.action_to_command(a.numpy())[:, :2] / 1e3, expected, atol=1e-9)
+    np.testing.assert_allclose(a[:, :2].numpy(), np.where(expected >= 0, expected / 100, expected / 70))
+    assert torch.equal(a[:, 2:], z[:, 2:]) and torch.equal(map_action(z, "env"), z)
+    eps = torch.randn(200_000, 5, dtype=torch.float64) * 0.3
+    mean_thrust = 15.0 + 85.0 * eps[:, 0].mean()  # the map is linear in thrust: noise averages out
+    assert abs(float(mean_thrust) - 15.0) < 0.5
+    with pytest.raises(ValueError, match="action_map"):
+        map_action(z, "cubic")
+    td = TensorDict({"action": z.float()}, [2])
+    np.testing.assert_allclose(ActionMap("thrust_linear").inv(td)["action"].numpy(), a.numpy(), atol=1e-6)
+    mlp = torch.nn.Linear(9, 5)
+    pol = DeterministicPolicy(mlp, torch.zeros(9), torch.ones(9), action_map="thrust_linear")
+    x = torch.randn(4, 9)
+    with torch.no_grad():
+        np.testing.assert_allclose(pol(x).numpy(), thrust_linear(mlp(x).tanh()).numpy(), atol=1e-6)

@@ -98,17 +98,15 @@ class AsvDockingTorchEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(n).cpu().numpy().astype(bool)
         seed, self._pending_seed = self._pending_seed, None
         options = {"reset_mask": mask}
+        if seed is not None and (self._berth_starts is not None or self._replay_mask is not None):
+            # starts drawn here come from the vessels' generators: seed them first
+            self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})
+            seed = None
         if self._berth_starts is not None:
-            if seed is not None:
-                self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})  # seeds only
-                seed = None
             group = self._berth_starts[0] & mask
             if group.any():
                 options["starts"] = [self._draw_berth_start(i) if group[i] else None for i in range(n)]
         if self._replay_mask is not None and len(self._replay) and (self._replay_mask & mask).any():
-            if seed is not None:
-                self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})  # seeds only
-                seed = None
             starts = options.get("starts", [None] * n)
             for i in np.flatnonzero(self._replay_mask & mask):
                 starts[i] = self._replay[int(self.vec._rngs[i].integers(len(self._replay)))].copy()

@@ -7,6 +7,7 @@ exactly that, without changing which outcome counts as docked:
 
     Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
            - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near)) - k_obstacle · exp(-d_o / ℓ_o)
+           - k_geodesic · G(p)
     r'   = r + scale · (Φ(s') - Φ(s))        (Ng et al. 1999 with γ = 1)
 
 with ``d_t`` the distance from the CG to a target ``offset`` metres from the
@@ -26,6 +27,12 @@ k_obstacle 2, ℓ_o 5 m it pushes 0.27 /m at d_o = 2 m, and costs 0.47 at the be
 (d_o = 7.2 m); it refunds what it took when the hull moves away, so it cannot be farmed.
 Without it the policy scraped the quay at 0.1-0.5 m/s 7-15 m from the berth (run
 s2-c-seed13 at 4.4 M frames: 54 % crashes, most of them there).
+
+The geodesic term (``agents.geodesic``) pulls along the way *round* the piers: G is the
+cost-weighted path length from the CG to the berth through the water (the CG's position
+p is recovered from x̃, ỹ, ψ̃ and the berth pose). Used instead of the straight-line pull
+(env ``c_progress`` and ``k_dist`` set to 0), it pays for every metre of the detour out of
+the slips behind Pir 1 and Pir 2, where the straight line runs through the pier.
 
 Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
 is already aligned and slow they pull *away* from the berth by up to
@@ -57,15 +64,29 @@ class ShapingParams:
     near_length: float = 15.0  # m
     k_obstacle: float = 0.0  # potential at contact (d_o = 0)
     obstacle_length: float = 5.0  # m
+    k_geodesic: float = 0.0  # 1/m of cost-weighted path length G (agents.geodesic)
+    geodesic_resolution: float = 2.0  # m, grid of G
+    geodesic_margin: float = 25.0  # m, clearance below which the path cost rises
+    geodesic_penalty: float = 2.0  # extra path cost per metre at zero clearance
     scale: float = 1.0
 
     @property
     def active(self) -> bool:
-        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near, self.k_obstacle))
+        return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near, self.k_obstacle,
+                                      self.k_geodesic))
+
+    def field(self, harbour_name: str, berth_index: int):
+        """The geodesic field this shaping reads (None when ``k_geodesic`` is 0)."""
+        if not self.k_geodesic:
+            return None
+        from .geodesic import geodesic_field
+
+        return geodesic_field(harbour_name, int(berth_index), float(self.geodesic_resolution),
+                              float(self.geodesic_margin), float(self.geodesic_penalty))
 
 
-def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
-    """Φ(s) for raw observations (…, 9) → (…, 1)."""
+def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
+    """Φ(s) for raw observations (…, 9) → (…, 1); ``field`` is ``p.field(...)`` when k_geodesic ≠ 0."""
     x, y, psi, u, v = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3], obs[..., 4]
     tx = x - p.offset * torch.sin(psi)
     ty = y + p.offset * torch.cos(psi)
@@ -76,6 +97,12 @@ def potential(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
         phi = phi - p.k_near * p.near_length * (1.0 - torch.exp(-d / p.near_length))
     if p.k_obstacle:
         phi = phi - p.k_obstacle * torch.exp(-obs[..., 7].clamp(min=0.0) / p.obstacle_length)
+    if p.k_geodesic:
+        if field is None:
+            raise ValueError("shaping k_geodesic != 0 needs the harbour's geodesic field (ShapingParams.field)")
+        from .geodesic import geodesic_distance
+
+        phi = phi - p.k_geodesic * geodesic_distance(obs, field).to(phi.dtype)
     return phi.unsqueeze(-1)
 
 
@@ -85,16 +112,17 @@ class DockingShaping(Transform):
     Must come before ``ObservationNorm`` in the transform stack (it reads raw observations).
     """
 
-    def __init__(self, params: ShapingParams):
+    def __init__(self, params: ShapingParams, harbour_name: str = "trondheim", berth_index: int = 0):
         super().__init__(in_keys=["observation"], out_keys=["shaping_potential"])
         self.params = params
+        self.field = params.field(harbour_name, berth_index)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        tensordict_reset.set("shaping_potential", potential(tensordict_reset.get("observation"), self.params))
+        tensordict_reset.set("shaping_potential", potential(tensordict_reset.get("observation"), self.params, self.field))
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        phi_next = potential(next_tensordict.get("observation"), self.params)
+        phi_next = potential(next_tensordict.get("observation"), self.params, self.field)
         phi = tensordict.get("shaping_potential")
         reward = next_tensordict.get("reward")
         next_tensordict.set("reward", reward + self.params.scale * (phi_next - phi).to(reward.dtype))

@@ -159,7 +159,8 @@ class Trainer:
         transforms = [RewardSum()]
         shaping = ShapingParams(**cfg.env.shaping)
         if shaping.active:
-            transforms.append(DockingShaping(shaping))
+            harbour = self.base_env.vec.chunks[0].sim.harbour
+            transforms.append(DockingShaping(shaping, harbour.name, harbour.berth_index))
         transforms += [self.obs_norm, StepCounter()]
         if cfg.env.action_map != "env":
             from .torchrl_env import ActionMap

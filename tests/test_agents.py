@@ -4,6 +4,7 @@ import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
@@ -189,9 +190,10 @@ def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     """Shaped rewards telescope to Φ(s_T) - Φ(s_0) per episode; RewardSum logs the raw return."""
     from agents.shaping import DockingShaping, ShapingParams, potential
 
-    p = ShapingParams(offset=1.5, k_dist=0.1, k_heading=2.0, k_speed=1.0, length=20.0)
+    p = ShapingParams(offset=1.5, k_dist=0.1, k_heading=2.0, k_speed=1.0, length=20.0, k_geodesic=0.05)
     raw_t = TransformedEnv(env, RewardSum())
-    shaped_t = TransformedEnv(env, Compose(RewardSum(), DockingShaping(p)))
+    shaping = DockingShaping(p, "trondheim", 0)
+    shaped_t = TransformedEnv(env, Compose(RewardSum(), shaping))
     check_env_specs(shaped_t)
     zero = lambda td: td.set("action", torch.full((3, 5), 0.3))  # noqa: E731
     env.set_seed(5)
@@ -201,9 +203,11 @@ def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     obs0 = shaped["observation"][:, 0]
     obs_t = shaped["next", "observation"][:, -1]
     extra = (shaped["next", "reward"] - raw["next", "reward"]).sum(1)
-    torch.testing.assert_close(extra, potential(obs_t, p) - potential(obs0, p), rtol=1e-4, atol=1e-4)
+    f = shaping.field
+    torch.testing.assert_close(extra, potential(obs_t, p, f) - potential(obs0, p, f), rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(shaped["next", "episode_reward"], raw["next", "episode_reward"])
     # Φ is 0 at the target pose (offset metres towards open water, aligned, at rest) and < 0 elsewhere.
+    p = dataclasses.replace(p, k_geodesic=0.0)
     at_target = torch.tensor([[0.0, -1.5, 0, 0, 0, 0, 0, 0, 0]])
     assert potential(at_target, p).item() == 0.0
     assert potential(torch.tensor([[0.0, -1.5, 0.5, 1.0, 0, 0, 0, 0, 0]]), p).item() < 0

@@ -1,0 +1,111 @@
+"""The geodesic shaping field (agents.geodesic) against independent geometry and MuJoCo's pose."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs  # noqa: F401  (registers the ids)
+from agents.geodesic import (cell_cost, geodesic_distance, geodesic_field, interpolate, solve_eikonal,
+                             world_position)
+
+
+@pytest.fixture(scope="module")
+def field():
+    return geodesic_field("trondheim", 0)
+
+
+def test_open_water_distance_is_euclidean_within_the_stencil_error():
+    """With cost 1 everywhere, G is the straight-line distance up to the 16-neighbour stencil's
+    direction error: 1/cos(φ/2) - 1 for stencil directions φ apart, φ = atan(1/2) → 2.75 %
+    (8 neighbours, φ = 45°: 8.2 %)."""
+    h, n = 1.0, 81
+    g = solve_eikonal(np.ones((n, n)), (40, 40), h)
+    i, j = np.mgrid[0:n, 0:n]
+    euclid = h * np.hypot(i - 40, j - 40)
+    mask = euclid > 5
+    rel = (g[mask] - euclid[mask]) / euclid[mask]
+    assert rel.min() >= -1e-9  # a grid path is never shorter than the straight line
+    assert rel.max() <= 1 / math.cos(math.atan(0.5) / 2) - 1 + 1e-9
+    assert rel.max() > 0.02  # and it is that stencil, not a finer one
+    # exact along the stencil's own directions
+    assert g[40, 80] == pytest.approx(40.0) and g[80, 80] == pytest.approx(40 * math.sqrt(2))
+    assert g[60, 80] == pytest.approx(20 * math.sqrt(5))
+
+
+def test_cost_rises_towards_obstacles_and_is_solid_inside():
+    c = cell_cost(np.array([50.0, 25.0, 12.5, 0.0, -3.0]), np.array([True, True, True, True, False]),
+                  margin=25.0, penalty=2.0, solid_cost=20.0)
+    np.testing.assert_allclose(c, [1.0, 1.0, 1.5, 3.0, 20.0])
+
+
+def test_world_position_matches_mujoco_pose():
+    """p recovered from (x̃, ỹ, ψ̃) and the berth pose equals the hull's qpos (info['pose'])."""
+    env = gym.make("AsvDocking-v0")
+    berth = env.unwrapped.sim.harbour.berth.pose
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for k in range(6):
+        obs, _ = env.reset(seed=k)
+        for _ in range(20):
+            obs, _, term, trunc, info = env.step(rng.uniform(-1, 1, 5))
+            p = world_position(torch.tensor(obs, dtype=torch.float64), tuple(berth)).numpy()
+            worst = max(worst, float(np.abs(p - info["pose"][:2]).max()))
+            if term or trunc:
+                break
+    env.close()
+    assert worst < 1e-3  # float32 observations of ~400 m
+
+
+def test_field_is_zero_at_the_berth_and_goes_round_the_piers(field):
+    """Lower bounds from plain geometry: G ≥ the straight line everywhere (cost ≥ 1), and from
+    a slip behind a pier G ≥ the path over the pier's outer corner (the only way out)."""
+    assert field(np.array([[0.0, 0.0]]))[0] == pytest.approx(0.0, abs=1e-6)
+    rng = np.random.default_rng(1)
+    from envs.harbour import get_harbour
+
+    harbour = get_harbour("trondheim")
+    pts = rng.uniform([-500, -10], [500, 400], size=(400, 2))
+    pts = pts[harbour.is_navigable(pts, clearance=5.0)]
+    g = field(pts)
+    assert np.all(g >= np.hypot(pts[:, 0], pts[:, 1]) - 2.0)  # bilinear interpolation of ≤ 2 m cells
+    # Behind Pir 2 (x 180-240, tip at y 124.5): out round the tip (240, 124.5) then via (180, 124.5).
+    p = np.array([300.0, 40.0])
+    over_tip = np.hypot(*(p - [240.0, 124.5])) + 60.0 + np.hypot(180.0, 124.5)
+    assert field(p[None])[0] >= over_tip
+    assert field(p[None])[0] <= 1.5 * over_tip  # not sealed off: a finite detour
+    # Behind Pir 1 (x -290…-230, tip at y 114.5), mirrored.
+    q = np.array([-320.0, 30.0])
+    over_tip = np.hypot(*(q - [-290.0, 114.5])) + 60.0 + np.hypot(230.0, 114.5)
+    assert field(q[None])[0] >= over_tip
+
+
+def test_interpolation_is_exact_on_nodes_and_linear_between(field):
+    i, j = 200, 300
+    x = field.x0 + j * field.resolution
+    y = field.y0 + i * field.resolution
+    v = field.values
+    pts = torch.tensor([[x, y], [x + 0.5 * field.resolution, y], [x, y + 0.25 * field.resolution]], dtype=torch.float64)
+    got = interpolate(pts, field).numpy()
+    np.testing.assert_allclose(got, [v[i, j], 0.5 * (v[i, j] + v[i, j + 1]), 0.75 * v[i, j] + 0.25 * v[i + 1, j]],
+                               rtol=1e-6)
+
+
+def test_geodesic_shaping_term_and_errors(field):
+    from agents.shaping import ShapingParams, potential
+
+    p = ShapingParams(k_geodesic=0.2)
+    assert p.active
+    obs = torch.tensor([[-300.0, -40.0, 0.0, 0, 0, 0, 0, 50.0, 0]], dtype=torch.float64)  # CG at (300, 40), ψ = 0
+    assert potential(obs, p, p.field("trondheim", 0)).item() == pytest.approx(
+        -0.2 * geodesic_distance(obs, field).item())
+    with pytest.raises(ValueError, match="needs the harbour's geodesic field"):
+        potential(obs, p)
+    with pytest.raises(ValueError, match=r"resolution must be in \[0.25, 20\] m"):
+        geodesic_field("trondheim", 0, resolution=0.0)
+    with pytest.raises(ValueError, match="margin must be"):
+        geodesic_field("trondheim", 0, margin=-1.0)

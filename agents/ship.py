@@ -1,8 +1,9 @@
 """Ship a trained policy into the repository: ``agents/trained/`` (policy, curve, config, command, evaluation).
 
-    python -m agents.ship RUN_DIR [--which best|latest] [--episodes 1000] [--seed 100000]
+    python -m agents.ship RUN_DIR [--which best|latest|selected] [--episodes 1000] [--seed 100000]
 
-Copies the run's ``best_policy.pt`` (or ``policy.pt``) to ``agents/trained/policy.pt``
+Copies the run's ``best_policy.pt`` (or ``policy.pt``, or ``selected_policy.pt`` with the
+``selection.json`` that chose it) to ``agents/trained/policy.pt``
 with its ``curve.png``, resolved ``config.json`` and the command that trained it,
 evaluates it on ``--episodes`` seeded random starts (start k = the single env's
 reset with ``seed + k``) and writes ``agents/trained/evaluation.json`` and
@@ -29,17 +30,18 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m agents.ship", description=__doc__.split("\n")[0])
     p.add_argument("run_dir")
-    p.add_argument("--which", choices=("best", "latest"), default="best")
+    p.add_argument("--which", choices=("best", "latest", "selected"), default="best",
+                   help="best_policy.pt, policy.pt or selected_policy.pt (python -m agents.select)")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--seed", type=int, default=100_000)
     args = p.parse_args(argv)
     run = Path(args.run_dir)
-    src = run / ("best_policy.pt" if args.which == "best" else "policy.pt")
+    src = run / {"best": "best_policy.pt", "latest": "policy.pt", "selected": "selected_policy.pt"}[args.which]
     policy = load_policy(src)  # validates the file
     TRAINED.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src, TRAINED / ".policy.pt.tmp")
     (TRAINED / ".policy.pt.tmp").replace(TRAINED / "policy.pt")
-    for name in ("curve.png", "config.json", "progress.csv"):
+    for name in ("curve.png", "config.json", "progress.csv", "selection.json"):
         if (run / name).is_file():
             shutil.copyfile(run / name, TRAINED / f".{name}.tmp")
             (TRAINED / f".{name}.tmp").replace(TRAINED / name)

@@ -105,3 +105,26 @@ def test_resume_after_sigterm_loses_and_repeats_nothing(tmp_path, monkeypatch):
     assert train.main(["--resume", str(run)]) == 0
     assert [int(r["frames"]) for r in _rows(run)] == [512, 1024, 1536, 2048]
     assert ckpt_lib.load_checkpoint(*ckpt_lib.latest_checkpoint(run))["frames"] == 2048
+
+
+def test_select_rescores_saved_policies_on_fresh_starts(quick_run, tmp_path):
+    """agents.select ranks the run's saved policies by their training score, re-scores the top ones on
+    its own starts, copies the winner, and refuses starts that overlap the test set."""
+    from agents import select
+
+    run = tmp_path / "sel"
+    shutil.copytree(quick_run, run)
+    ranked = select.ranked_policies(run)
+    assert len(ranked) == 2  # evaluated at 1024 and 2048 frames
+    assert ranked[0][0] >= ranked[1][0]
+    assert select.main([str(run), "--top", "2", "--episodes", "3", "--seed", "777"]) == 0
+    sel = json.loads((run / "selection.json").read_text())
+    assert sel["seed"] == 777 and len(sel["rows"]) == 2
+    scores = [r["score"] for r in sel["rows"]]
+    assert scores == sorted(scores, reverse=True)
+    assert (run / "selected_policy.pt").read_bytes() == open(sel["selected"], "rb").read()
+    for r in sel["rows"]:  # success - crash, each a multiple of 1/3 on 3 starts
+        assert r["score"] == pytest.approx(r["success"] - r["crash"])
+        assert round(3 * r["success"]) == pytest.approx(3 * r["success"])
+    with pytest.raises(SystemExit, match="overlap the test set"):
+        select.main([str(run), "--seed", "99900", "--episodes", "300"])

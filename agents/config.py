@@ -81,6 +81,15 @@ class EnvConfig:
     replay_after_frames: int = 1_500_000
     replay_capacity: int = 1024
     berth_starts: bool = False
+    # Docking-box curriculum: in training (never in evaluation) a vessel also counts as docked
+    # inside a larger box, box_position0 m / box_heading0 deg / box_speed0 m/s, shrinking
+    # linearly to the env's 3 m / 10° / 0.5 m/s over box_curriculum_frames (0 = off). Why: the
+    # policies learned to station-keep ~11 m short of the berth, where the +50 is never seen
+    # (run s3-a-seed30 at 1.8 M frames: every start ends hovering there, stochastic or not).
+    box_curriculum_frames: int = 0
+    box_position0: float = 12.0  # m
+    box_heading0: float = 30.0  # deg
+    box_speed0: float = 1.0  # m/s
     near_start_radius0: float = 15.0  # m
     near_start_heading0: float = 30.0  # deg
     near_curriculum_frames: int = 1_500_000
@@ -202,6 +211,13 @@ class TrainConfig:
              f"(4 m, env.near_start_distance = {c.env.near_start_distance}]")
         need(0 <= c.env.near_start_heading0 <= 180, "env.near_start_heading0", "[0, 180] deg")
         need(c.env.near_curriculum_frames >= 0, "env.near_curriculum_frames", ">= 0")
+        need(c.env.box_curriculum_frames >= 0, "env.box_curriculum_frames", ">= 0")
+        from envs.task import DockingTask
+        t = DockingTask(**c.env.task)
+        need(c.env.box_position0 >= t.position_tolerance, "env.box_position0", f">= {t.position_tolerance} m (the env's)")
+        need(t.heading_tolerance <= math.radians(c.env.box_heading0) <= math.pi, "env.box_heading0",
+             f"[{math.degrees(t.heading_tolerance):.1f}, 180] deg")
+        need(c.env.box_speed0 >= t.speed_tolerance, "env.box_speed0", f">= {t.speed_tolerance} m/s (the env's)")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")

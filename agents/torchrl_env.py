@@ -63,6 +63,8 @@ class AsvDockingTorchEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.env_id = env_id
         self.vec = make_vec_env(num_envs, env_id, kwargs, task)
+        self._task = task_lib.DockingTask(**(task or {}))
+        self._box: tuple[float, float, float] | None = None  # training docking box (set_training_box)
         n = self.vec.num_envs
         space = self.vec.single_observation_space
         low = torch.as_tensor(space.low).expand(n, 9).clone()
@@ -124,6 +126,19 @@ class AsvDockingTorchEnv(EnvBase):
         action = tensordict.get("action").detach().cpu().numpy()
         obs, reward, terminated, truncated, info = self.vec.step(action)
         outcome = np.fromiter((_OUTCOME_CODE[s] for s in info["outcome"]), dtype=np.int64, count=self.num_envs)
+        if self._box is not None:
+            # Training docking box (paper eq. 2's x̃, ỹ, ψ̃, u, v): inside it a running vessel
+            # counts as docked, gets r_docked and ends its episode; the collector resets it.
+            pos, head, speed = self._box
+            inside = ((np.hypot(obs[:, 0], obs[:, 1]) <= pos) & (np.abs(obs[:, 2]) <= head)
+                      & (np.hypot(obs[:, 3], obs[:, 4]) <= speed)
+                      & (outcome == _OUTCOME_CODE["running"]) & ~terminated & ~truncated)
+            if inside.any():
+                outcome = outcome.copy()
+                outcome[inside] = _OUTCOME_CODE["docked"]
+                reward = reward.copy()
+                reward[inside] += self._task.r_docked
+                terminated = terminated | inside
         if self._replay_capacity and (terminated | truncated).any():
             failed = (terminated | truncated) & (outcome != _OUTCOME_CODE["docked"]) & self._replay_record
             if failed.any():
@@ -153,6 +168,20 @@ class AsvDockingTorchEnv(EnvBase):
             raise ValueError(f"need {self.num_envs} vessel RNG states, got {len(states)}")
         for rng, state in zip(self.vec._rngs, states):
             rng.bit_generator.state = state
+
+    def set_training_box(self, box: tuple[float, float, float] | None) -> None:
+        """Curriculum hook: (position m, heading rad, speed m/s) tolerances of a docking box
+        that ends episodes as docked in training, or None for the env's own box only. It may
+        only be larger than the env's (it adds outcomes, never removes them)."""
+        if box is None:
+            self._box = None
+            return
+        pos, head, speed = map(float, box)
+        t = self._task
+        if not (pos >= t.position_tolerance and head >= t.heading_tolerance and speed >= t.speed_tolerance):
+            raise ValueError(f"training box {box} must contain the env's ({t.position_tolerance} m, "
+                             f"{t.heading_tolerance:.4f} rad, {t.speed_tolerance} m/s)")
+        self._box = (pos, head, speed)
 
     def set_max_start_distance(self, metres) -> None:
         """Curriculum hook: later random starts lie at most ``metres`` (one, or one per vessel)

@@ -99,6 +99,7 @@ def apply_start_schedule(cfg: TrainConfig, base_env, frames: int, head=None) -> 
         head.max_log_std = log_std_cap(cfg, frames)
     if cfg.env.berth_starts:
         base_env.set_berth_starts(*berth_start_schedule(cfg, frames))
+    base_env.set_training_box(training_box(cfg, frames))
     e = cfg.env
     if e.replay_fraction > 0 and frames >= e.replay_after_frames:
         k0 = int(round(e.near_start_fraction * e.num_envs))
@@ -107,6 +108,22 @@ def apply_start_schedule(cfg: TrainConfig, base_env, frames: int, head=None) -> 
         record = np.ones(e.num_envs, dtype=bool)
         record[:k0] = False  # near starts are not the hard ones
         base_env.set_replay_starts(mask, e.replay_capacity, record)
+
+
+def training_box(cfg: TrainConfig, frames: int) -> tuple[float, float, float] | None:
+    """The docking box of training after ``frames`` (m, rad, m/s): from (box_position0,
+    box_heading0, box_speed0) shrinking linearly to the env's own over box_curriculum_frames,
+    then None (the env's box alone)."""
+    e = cfg.env
+    if e.box_curriculum_frames <= 0 or frames >= e.box_curriculum_frames:
+        return None
+    from envs.task import DockingTask
+
+    t = DockingTask(**e.task)
+    frac = frames / e.box_curriculum_frames
+    lerp = lambda a, b: a + frac * (b - a)  # noqa: E731
+    return (lerp(e.box_position0, t.position_tolerance), lerp(math.radians(e.box_heading0), t.heading_tolerance),
+            lerp(e.box_speed0, t.speed_tolerance))
 
 
 def log_std_cap(cfg: TrainConfig, frames: int) -> float:

@@ -6,6 +6,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import dataclasses  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
@@ -384,3 +385,35 @@ def test_thrust_linear_action_map():
     x = torch.randn(4, 9)
     with torch.no_grad():
         np.testing.assert_allclose(pol(x).numpy(), thrust_linear(mlp(x).tanh()).numpy(), atol=1e-6)
+
+
+def test_training_box_curriculum_ends_episodes_as_docked():
+    """Inside the training box a running vessel is docked (+r_docked, terminated); outside it, or with
+    the box off, the env's own outcome stands; the schedule shrinks to the env's box, then stops."""
+    from agents.torchrl_env import AsvDockingTorchEnv
+    from agents.train import training_box
+
+    env = AsvDockingTorchEnv(2)
+    starts = [[-8.0, 0.0, 0.05, 0.3, 0.0, 0.0], [-100.0, 60.0, 0.0, 0.0, 0.0, 0.0]]
+    out = {}
+    for box in (None, (12.0, math.radians(30.0), 1.0)):
+        env.set_training_box(box)
+        env.reset()
+        env.vec.reset(options={"starts": starts})
+        td = env.step(TensorDict({"action": torch.zeros(2, 5)}, batch_size=[2]))["next"]
+        out[box is None] = td
+    off, on = out[True], out[False]
+    assert off["outcome"].tolist() == [[0], [0]] and not off["done"].any()
+    assert on["outcome"].tolist() == [[1], [0]] and on["terminated"].tolist() == [[True], [False]]
+    assert on["done"].tolist() == [[True], [False]]
+    torch.testing.assert_close(on["reward"] - off["reward"], torch.tensor([[50.0], [0.0]]))
+    with pytest.raises(ValueError, match="must contain the env's"):
+        env.set_training_box((2.0, 1.0, 1.0))
+    cfg = TrainConfig()
+    cfg.env.box_curriculum_frames = 1000
+    assert training_box(cfg, 0) == pytest.approx((12.0, math.radians(30.0), 1.0))
+    assert training_box(cfg, 500) == pytest.approx((7.5, math.radians(20.0), 0.75))
+    assert training_box(cfg, 1000) is None and training_box(TrainConfig(), 0) is None
+    cfg.env.box_position0 = 1.0
+    with pytest.raises(ValueError, match="env.box_position0"):
+        cfg.validate()

@@ -87,6 +87,12 @@ class EnvConfig:
     # policies learned to station-keep ~11 m short of the berth, where the +50 is never seen
     # (run s3-a-seed30 at 1.8 M frames: every start ends hovering there, stochastic or not).
     box_curriculum_frames: int = 0
+    # Slip starts: after slip_after_frames, the next slip_start_fraction of the vessels (after
+    # the near-start and replay ones) start behind the piers (agents.torchrl_env.slip_regions),
+    # where the line to the berth runs through a pier: every crash of the session-2 policy was
+    # there (~15 % of the env's starts).
+    slip_start_fraction: float = 0.0
+    slip_after_frames: int = 1_500_000
     box_position0: float = 12.0  # m
     box_heading0: float = 30.0  # deg
     box_speed0: float = 1.0  # m/s
@@ -204,6 +210,9 @@ class TrainConfig:
         need(0 <= c.env.near_start_fraction <= 1, "env.near_start_fraction", "[0, 1]")
         need(0 <= c.env.replay_fraction <= 1 - c.env.near_start_fraction, "env.replay_fraction",
              f"[0, 1 - env.near_start_fraction = {1 - c.env.near_start_fraction}]")
+        need(0 <= c.env.slip_start_fraction <= 1 - c.env.near_start_fraction - c.env.replay_fraction,
+             "env.slip_start_fraction", "[0, 1 - env.near_start_fraction - env.replay_fraction]")
+        need(c.env.slip_after_frames >= 0, "env.slip_after_frames", ">= 0")
         need(c.env.replay_capacity >= 1 and c.env.replay_after_frames >= 0, "env.replay_capacity",
              ">= 1 (and env.replay_after_frames >= 0)")
         need(c.env.near_start_distance > 4, "env.near_start_distance", "> 4 m")

@@ -53,6 +53,24 @@ def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | No
     return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, **kwargs)
 
 
+def slip_regions(harbour, depth: float = 160.0) -> list[tuple[float, float, float, float]]:
+    """(xmin, ymin, xmax, ymax) boxes, m, beside each pier on its far side from the berth and
+    below its tip, ``depth`` m wide: where the straight line to the berth runs through the pier."""
+    out = []
+    bx = harbour.berth.x
+    for o in harbour.obstacles:
+        if o.kind != "pier":
+            continue
+        pts = np.asarray(o.outline, dtype=float)
+        x0, y0 = pts.min(axis=0)
+        x1, y1 = pts.max(axis=0)
+        if bx < x0:
+            out.append((x1, y0, x1 + depth, y1))
+        elif bx > x1:
+            out.append((x0 - depth, y0, x0, y1))
+    return out
+
+
 class AsvDockingTorchEnv(EnvBase):
     """``AsvDockingVectorEnv`` as a TorchRL ``EnvBase`` with batch_size ``[num_envs]``."""
 
@@ -65,6 +83,7 @@ class AsvDockingTorchEnv(EnvBase):
         self.vec = make_vec_env(num_envs, env_id, kwargs, task)
         self._task = task_lib.DockingTask(**(task or {}))
         self._box: tuple[float, float, float] | None = None  # training docking box (set_training_box)
+        self._slip_mask: np.ndarray | None = None  # vessels that start behind the piers (set_slip_starts)
         n = self.vec.num_envs
         space = self.vec.single_observation_space
         low = torch.as_tensor(space.low).expand(n, 9).clone()
@@ -100,7 +119,8 @@ class AsvDockingTorchEnv(EnvBase):
             mask = tensordict.get("_reset").reshape(n).cpu().numpy().astype(bool)
         seed, self._pending_seed = self._pending_seed, None
         options = {"reset_mask": mask}
-        if seed is not None and (self._berth_starts is not None or self._replay_mask is not None):
+        if seed is not None and (self._berth_starts is not None or self._replay_mask is not None
+                                 or self._slip_mask is not None):
             # starts drawn here come from the vessels' generators: seed them first
             self.vec.reset(seed=seed, options={"reset_mask": np.zeros(n, dtype=bool)})
             seed = None
@@ -112,6 +132,11 @@ class AsvDockingTorchEnv(EnvBase):
             starts = options.get("starts", [None] * n)
             for i in np.flatnonzero(self._replay_mask & mask):
                 starts[i] = self._replay[int(self.vec._rngs[i].integers(len(self._replay)))].copy()
+            options["starts"] = starts
+        if self._slip_mask is not None and (self._slip_mask & mask).any():
+            starts = options.get("starts", [None] * n)
+            for i in np.flatnonzero(self._slip_mask & mask):
+                starts[i] = self._draw_slip_start(i)
             options["starts"] = starts
         obs, _ = self.vec.reset(seed=seed, options=options)
         return TensorDict({
@@ -214,6 +239,37 @@ class AsvDockingTorchEnv(EnvBase):
         if int(capacity) < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity!r}")
         (self._replay_mask, self._replay_record), self._replay_capacity = masks, int(capacity)
+
+    def set_slip_starts(self, vessels) -> None:
+        """The ``vessels`` (bool mask, or None for none) start in the slips behind the piers
+        (:func:`slip_regions`) with the env's start velocities and clearance, drawn from their
+        own generators: the starts from which the straight line to the berth runs through a pier."""
+        if vessels is None:
+            self._slip_mask = None
+            return
+        mask = np.asarray(vessels, dtype=bool).reshape(-1)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"vessels must be a bool mask of shape ({self.num_envs},), got {mask.shape}")
+        if mask.any() and not slip_regions(self.vec.chunks[0].sim.harbour):
+            raise ValueError("slip starts need a harbour with piers beside the berth")
+        self._slip_mask = mask
+
+    def _draw_slip_start(self, i: int) -> np.ndarray:
+        rng = self.vec._rngs[i]
+        harbour = self.vec.chunks[0].sim.harbour
+        cfg = self.vec.config
+        regions = slip_regions(harbour)
+        bx, by = harbour.berth.x, harbour.berth.y
+        for _ in range(10_000):
+            x0, y0, x1, y1 = regions[int(rng.integers(len(regions)))]
+            x, y, psi = rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi)
+            if not (cfg.min_start_distance <= np.hypot(x - bx, y - by) <= cfg.max_start_distance):
+                continue
+            if harbour.footprint_clear(x, y, psi, clearance=cfg.start_clearance):
+                return np.array([x, y, psi, rng.uniform(0.0, cfg.max_start_surge),
+                                 rng.uniform(-cfg.max_start_sway, cfg.max_start_sway),
+                                 rng.uniform(-cfg.max_start_yaw_rate, cfg.max_start_yaw_rate)])
+        raise RuntimeError("no slip start with the env's clearance in 10000 draws")
 
     def replay_state(self) -> np.ndarray:
         return self._replay.copy()

@@ -108,6 +108,11 @@ def apply_start_schedule(cfg: TrainConfig, base_env, frames: int, head=None) -> 
         record = np.ones(e.num_envs, dtype=bool)
         record[:k0] = False  # near starts are not the hard ones
         base_env.set_replay_starts(mask, e.replay_capacity, record)
+    if e.slip_start_fraction > 0 and frames >= e.slip_after_frames:
+        k0 = int(round(e.near_start_fraction * e.num_envs)) + int(round(e.replay_fraction * e.num_envs))
+        mask = np.zeros(e.num_envs, dtype=bool)
+        mask[k0: k0 + int(round(e.slip_start_fraction * e.num_envs))] = True
+        base_env.set_slip_starts(mask)
 
 
 def training_box(cfg: TrainConfig, frames: int) -> tuple[float, float, float] | None:

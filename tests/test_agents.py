@@ -417,3 +417,32 @@ def test_training_box_curriculum_ends_episodes_as_docked():
     cfg.env.box_position0 = 1.0
     with pytest.raises(ValueError, match="env.box_position0"):
         cfg.validate()
+
+
+def test_slip_starts_lie_behind_the_piers():
+    """Slip starts: beside Pir 1 / Pir 2 on their far side from the berth and below their tips, with the
+    env's clearance and start-velocity ranges; the straight line to the berth crosses the pier."""
+    from agents.torchrl_env import AsvDockingTorchEnv, slip_regions
+
+    env = AsvDockingTorchEnv(6)
+    harbour = env.vec.chunks[0].sim.harbour
+    regions = slip_regions(harbour)
+    assert regions == [(-450.0, -12.0, -290.0, 114.5), (240.0, -12.0, 400.0, 124.5)]
+    env.set_slip_starts(np.array([False, True, True, True, True, False]))
+    env.set_seed(3)
+    env.reset()
+    starts = env.vec.starts
+    cfg = env.vec.config
+    for i in range(1, 5):
+        x, y, psi, u, v, r = starts[i]
+        assert any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in regions)
+        assert harbour.footprint_clear(x, y, psi, clearance=cfg.start_clearance)
+        assert 0 <= u <= cfg.max_start_surge and abs(v) <= cfg.max_start_sway and abs(r) <= cfg.max_start_yaw_rate
+        line = np.linspace([x, y], [0.0, 0.0], 200)
+        assert (harbour.signed_distance(line) < 0).any()  # through a pier
+    plain = AsvDockingTorchEnv(6)
+    plain.set_seed(3)
+    plain.reset()
+    np.testing.assert_array_equal(plain.vec.starts[[0, 5]], starts[[0, 5]])  # the others: the env's own sampler
+    with pytest.raises(ValueError, match="bool mask of shape"):
+        env.set_slip_starts(np.ones(3, dtype=bool))

@@ -161,6 +161,11 @@ class CheckpointConfig:
 
     every_frames: int = 204_800  # a few minutes at ~1-3k frames/s on 2 cores
     keep: int = 3  # periodic checkpoints kept on disk (the newest are kept)
+    # Warm start: the actor and observation normaliser of this policy file ("" = none); the
+    # run's frame count starts at the file's frames (the 6 M budget counts them), the critic
+    # is fresh and trained alone for critic_warmup_batches batches before the actor moves.
+    init_policy: str = ""
+    critic_warmup_batches: int = 0
 
 
 @dataclass
@@ -231,6 +236,7 @@ class TrainConfig:
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")
         need(c.checkpoint.keep >= 1, "checkpoint.keep", "integer >= 1")
+        need(c.checkpoint.critic_warmup_batches >= 0, "checkpoint.critic_warmup_batches", "integer >= 0")
         import envs
 
         need(c.env.env_id in envs.VARIANTS, "env.env_id", str(sorted(envs.VARIANTS)))

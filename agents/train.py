@@ -70,6 +70,25 @@ def set_rng_state(base_env, state: dict) -> None:
         base_env.set_replay_state(state["replay_starts"])
 
 
+def load_init_policy(cfg: TrainConfig) -> dict:
+    """The warm-start policy file's payload, checked against the run's config."""
+    from .policy import load_policy
+
+    path = cfg.checkpoint.init_policy
+    info = load_policy(path).info  # validates the file (clear error if corrupt)
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    defaults = {"obs_symlog": False, "action_map": "env"}  # files written before these keys existed
+    for key, want in (("env_id", cfg.env.env_id), ("hidden", cfg.loss.hidden), ("obs_symlog", cfg.env.obs_symlog),
+                      ("action_map", cfg.env.action_map)):
+        got = payload.get(key, defaults.get(key))
+        if got != want:
+            raise ValueError(f"checkpoint.init_policy {path}: {key} = {got!r}, the config has {want!r}")
+    if not 0 <= int(info["frames"]) < cfg.collector.total_frames:
+        raise ValueError(f"checkpoint.init_policy {path} has {info['frames']} frames, not fewer than "
+                         f"collector.total_frames = {cfg.collector.total_frames}")
+    return payload
+
+
 def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
     full = float(cfg.env.kwargs.get("max_start_distance", 400.0))
     if cfg.env.curriculum_frames <= 0:
@@ -191,7 +210,12 @@ class Trainer:
         if cfg.env.reward_scale != 1.0:
             transforms.append(RewardScaling(loc=0.0, scale=cfg.env.reward_scale))
         self.env = TransformedEnv(self.base_env, Compose(*transforms))
-        if resume_payload is None:
+        warm = None
+        if resume_payload is None and cfg.checkpoint.init_policy:
+            warm = load_init_policy(cfg)
+            self.obs_norm.loc = warm["obs_loc"].clone()
+            self.obs_norm.scale = warm["obs_scale"].clone()
+        elif resume_payload is None:
             self.obs_norm.init_stats(num_iter=cfg.env.obs_norm_steps * cfg.env.num_envs, reduce_dim=(0, 1),
                                      cat_dim=1)
             with torch.no_grad():
@@ -209,6 +233,8 @@ class Trainer:
         self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std, symlog=cfg.env.obs_symlog)
         self.head = self.actor.module[0].module  # GaussianHead
         self.critic = make_critic(cfg.loss.hidden, symlog=cfg.env.obs_symlog)
+        if warm is not None:
+            self.head.mlp.load_state_dict(warm["mlp_state_dict"])
         td = self.env.fake_tensordict()  # materialise shapes
         with torch.no_grad():
             self.actor(td)
@@ -225,7 +251,7 @@ class Trainer:
         self.collector = Collector(self.env, self.actor, frames_per_batch=cfg.collector.frames_per_batch,
                                    total_frames=-1, auto_register_policy_transforms=False)
 
-        self.frames, self.batches, self.wall_prev = 0, 0, 0.0
+        self.frames, self.batches, self.wall_prev = (0 if warm is None else int(warm["frames"])), 0, 0.0
         self.history: list[dict] = []
         self.best_score = -math.inf
         if resume_payload is not None:
@@ -292,6 +318,8 @@ class Trainer:
                 total = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out.keys():
                     total = total + out["loss_entropy"]
+                if self.batches < cfg.checkpoint.critic_warmup_batches:  # warm start: critic first
+                    total = out["loss_critic"]
                 self.optim.zero_grad(set_to_none=True)
                 total.backward()
                 # Separately: a large critic gradient must not shrink the actor's step.

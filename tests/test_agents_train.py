@@ -128,3 +128,26 @@ def test_select_rescores_saved_policies_on_fresh_starts(quick_run, tmp_path):
         assert round(3 * r["success"]) == pytest.approx(3 * r["success"])
     with pytest.raises(SystemExit, match="overlap the test set"):
         select.main([str(run), "--seed", "99900", "--episodes", "300"])
+
+
+def test_warm_start_from_a_policy_file(quick_run, tmp_path):
+    """checkpoint.init_policy: the run starts at the file's frames with its actor and normaliser;
+    during critic_warmup_batches only the critic learns; a mismatched file is a clear error."""
+    src = quick_run / "policy.pt"
+    run = tmp_path / "warm"
+    args = ["--quick", "--out", str(run), *QUICK, f"checkpoint.init_policy={src}", "checkpoint.critic_warmup_batches=1",
+            "collector.total_frames=2560"]
+    assert train.main(args) == 0
+    rows = _rows(run)
+    assert [int(r["frames"]) for r in rows] == [2560]  # 2048 from the file + one batch of 512
+    first = load_policy(src)
+    after = load_policy(run / "policy.pt")
+    assert after.info["frames"] == 2560
+    for k, v in first.module.state_dict().items():  # one warm-up batch: the actor and normaliser are untouched
+        assert torch.equal(v, after.module.state_dict()[k]), k
+    cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "env.obs_symlog=true"])
+    with pytest.raises(ValueError, match="obs_symlog = False, the config has True"):
+        train.load_init_policy(cfg)
+    cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "collector.total_frames=2048"])
+    with pytest.raises(ValueError, match="not fewer than collector.total_frames"):
+        train.load_init_policy(cfg)

@@ -127,9 +127,11 @@ def interpolate(xy: torch.Tensor, field: GeodesicField) -> torch.Tensor:
     """Bilinear G at world points (…, 2); points off the grid read its edge (clamped)."""
     g = field.tensor.to(xy.dtype)
     ny, nx = g.shape
-    fx = ((xy[..., 0] - field.x0) / field.resolution).clamp(0.0, nx - 1.000001)
-    fy = ((xy[..., 1] - field.y0) / field.resolution).clamp(0.0, ny - 1.000001)
-    j, i = fx.floor().long(), fy.floor().long()
+    fx = ((xy[..., 0] - field.x0) / field.resolution).clamp(0.0, nx - 1.0)
+    fy = ((xy[..., 1] - field.y0) / field.resolution).clamp(0.0, ny - 1.0)
+    # Cell indices clamped to the last cell (float32 cannot hold nx - 1 - 1e-6 apart from nx - 1).
+    j = fx.floor().long().clamp(0, nx - 2)
+    i = fy.floor().long().clamp(0, ny - 2)
     tx, ty = fx - j, fy - i
     g00, g01 = g[i, j], g[i, j + 1]
     g10, g11 = g[i + 1, j], g[i + 1, j + 1]

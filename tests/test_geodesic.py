@@ -95,6 +95,18 @@ def test_interpolation_is_exact_on_nodes_and_linear_between(field):
                                rtol=1e-6)
 
 
+def test_interpolation_off_the_grid_reads_the_edge(field):
+    """Points beyond the grid (a vessel leaving the area) read the edge value, in float32 too
+    (where the last node's coordinate minus 1e-6 rounds to the node itself)."""
+    ny, nx = field.values.shape
+    x1 = field.x0 + (nx - 1) * field.resolution
+    y1 = field.y0 + (ny - 1) * field.resolution
+    for dtype in (torch.float32, torch.float64):
+        pts = torch.tensor([[x1, y1], [x1 + 50.0, y1 + 50.0], [field.x0 - 9.0, field.y0 - 9.0]], dtype=dtype)
+        got = interpolate(pts, field).numpy()
+        np.testing.assert_allclose(got, [field.values[-1, -1], field.values[-1, -1], field.values[0, 0]], rtol=1e-6)
+
+
 def test_geodesic_shaping_term_and_errors(field):
     from agents.shaping import ShapingParams, potential
 

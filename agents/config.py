@@ -80,6 +80,12 @@ class EnvConfig:
     replay_fraction: float = 0.15
     replay_after_frames: int = 1_500_000
     replay_capacity: int = 1024
+    # Slip starts: after slip_after_frames, the next slip_start_fraction of the vessels (after
+    # the near-start and replay ones) start behind the piers (agents.torchrl_env.slip_regions),
+    # where the line to the berth runs through a pier: every crash of the session-2 policy was
+    # there (~15 % of the env's starts).
+    slip_start_fraction: float = 0.2  # the shipped run s3-n-seed42 (0 = off)
+    slip_after_frames: int = 1_500_000
     berth_starts: bool = False
     # Docking-box curriculum: in training (never in evaluation) a vessel also counts as docked
     # inside a larger box, box_position0 m / box_heading0 deg / box_speed0 m/s, shrinking
@@ -87,12 +93,6 @@ class EnvConfig:
     # policies learned to station-keep ~11 m short of the berth, where the +50 is never seen
     # (run s3-a-seed30 at 1.8 M frames: every start ends hovering there, stochastic or not).
     box_curriculum_frames: int = 0
-    # Slip starts: after slip_after_frames, the next slip_start_fraction of the vessels (after
-    # the near-start and replay ones) start behind the piers (agents.torchrl_env.slip_regions),
-    # where the line to the berth runs through a pier: every crash of the session-2 policy was
-    # there (~15 % of the env's starts).
-    slip_start_fraction: float = 0.0
-    slip_after_frames: int = 1_500_000
     box_position0: float = 12.0  # m
     box_heading0: float = 30.0  # deg
     box_speed0: float = 1.0  # m/s
@@ -149,7 +149,7 @@ class LossConfig:
 @dataclass
 class LoggingConfig:
     eval_every_frames: int = 200_000
-    eval_episodes: int = 64  # fixed starts, drawn once from eval_seed
+    eval_episodes: int = 128  # fixed starts, drawn once from eval_seed
     eval_seed: int = 2024
     tensorboard: bool = True
     progress_bar: bool = True

@@ -25,12 +25,11 @@ TEST_SEED = 100_000
 
 def ranked_policies(run: Path) -> list[tuple[float, Path, dict]]:
     """(training score, file, training evaluation) of every saved policy, best first."""
-    import torch
+    from .policy import load_policy
 
     out = []
     for f in sorted((run / "policies").glob("policy_*.pt")):
-        info = torch.load(f, map_location="cpu", weights_only=True)
-        ev = info.get("evaluation") or {}
+        ev = load_policy(f).info.get("evaluation") or {}
         if "success" not in ev:
             continue
         out.append((float(ev["success"]) - float(ev["crash"]), f, ev))

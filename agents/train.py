@@ -70,23 +70,23 @@ def set_rng_state(base_env, state: dict) -> None:
         base_env.set_replay_state(state["replay_starts"])
 
 
-def load_init_policy(cfg: TrainConfig) -> dict:
-    """The warm-start policy file's payload, checked against the run's config."""
+def load_init_policy(cfg: TrainConfig):
+    """The warm-start policy (``agents.load_policy``: validated, old-file defaults applied),
+    checked against the run's config."""
     from .policy import load_policy
 
     path = cfg.checkpoint.init_policy
-    info = load_policy(path).info  # validates the file (clear error if corrupt)
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    defaults = {"obs_symlog": False, "action_map": "env"}  # files written before these keys existed
-    for key, want in (("env_id", cfg.env.env_id), ("hidden", cfg.loss.hidden), ("obs_symlog", cfg.env.obs_symlog),
-                      ("action_map", cfg.env.action_map)):
-        got = payload.get(key, defaults.get(key))
+    policy = load_policy(path)
+    m = policy.module
+    for key, got, want in (("env_id", policy.info["env_id"], cfg.env.env_id),
+                           ("hidden", m.mlp[0].out_features, cfg.loss.hidden),
+                           ("obs_symlog", m.symlog, cfg.env.obs_symlog), ("action_map", m.action_map, cfg.env.action_map)):
         if got != want:
             raise ValueError(f"checkpoint.init_policy {path}: {key} = {got!r}, the config has {want!r}")
-    if not 0 <= int(info["frames"]) < cfg.collector.total_frames:
-        raise ValueError(f"checkpoint.init_policy {path} has {info['frames']} frames, not fewer than "
+    if not 0 <= int(policy.info["frames"]) < cfg.collector.total_frames:
+        raise ValueError(f"checkpoint.init_policy {path} has {policy.info['frames']} frames, not fewer than "
                          f"collector.total_frames = {cfg.collector.total_frames}")
-    return payload
+    return policy
 
 
 def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
@@ -213,8 +213,8 @@ class Trainer:
         warm = None
         if resume_payload is None and cfg.checkpoint.init_policy:
             warm = load_init_policy(cfg)
-            self.obs_norm.loc = warm["obs_loc"].clone()
-            self.obs_norm.scale = warm["obs_scale"].clone()
+            self.obs_norm.loc = warm.module.loc.clone()
+            self.obs_norm.scale = warm.module.scale.clone()
         elif resume_payload is None:
             self.obs_norm.init_stats(num_iter=cfg.env.obs_norm_steps * cfg.env.num_envs, reduce_dim=(0, 1),
                                      cat_dim=1)
@@ -234,7 +234,7 @@ class Trainer:
         self.head = self.actor.module[0].module  # GaussianHead
         self.critic = make_critic(cfg.loss.hidden, symlog=cfg.env.obs_symlog)
         if warm is not None:
-            self.head.mlp.load_state_dict(warm["mlp_state_dict"])
+            self.head.mlp.load_state_dict(warm.module.mlp.state_dict())
         td = self.env.fake_tensordict()  # materialise shapes
         with torch.no_grad():
             self.actor(td)
@@ -251,7 +251,7 @@ class Trainer:
         self.collector = Collector(self.env, self.actor, frames_per_batch=cfg.collector.frames_per_batch,
                                    total_frames=-1, auto_register_policy_transforms=False)
 
-        self.frames, self.batches, self.wall_prev = (0 if warm is None else int(warm["frames"])), 0, 0.0
+        self.frames, self.batches, self.wall_prev = (0 if warm is None else int(warm.info["frames"])), 0, 0.0
         self.history: list[dict] = []
         self.best_score = -math.inf
         if resume_payload is not None:

@@ -34,6 +34,17 @@ p is recovered from x̃, ỹ, ψ̃ and the berth pose). Used instead of the stra
 (env ``c_progress`` and ``k_dist`` set to 0), it pays for every metre of the detour out of
 the slips behind Pir 1 and Pir 2, where the straight line runs through the pier.
 
+The linger cost is the one term that is *not* potential-based, on purpose: a cost per step
+
+    r' -= k_linger · min(d_t', ℓ_linger) / ℓ_linger        (d_t' after the step)
+
+that is k_linger per step beyond ℓ_linger (a time cost) and fades to 0 at the target. Why:
+the shipped s3-n policy crawled the last 10 m at 0.1-0.2 m/s (docking took a median 905 of
+the 1500 steps, 1 in 10 docked after step 1230, and 11 of 300 starts timed out within 30 m
+of the berth, 3-12 m off it): a potential pays the same for a slow arrival as for a quick
+one, so nothing but the discount asked for speed. This term changes which policies are
+optimal (towards docking sooner), never what counts as docked.
+
 Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
 is already aligned and slow they pull *away* from the berth by up to
 (k_heading + k_speed · U) / ℓ per metre. Keep that below the distance pull
@@ -46,6 +57,7 @@ barrier under 0.1 /m against a 0.2 /m pull.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 from tensordict import TensorDictBase
@@ -65,15 +77,28 @@ class ShapingParams:
     k_obstacle: float = 0.0  # potential at contact (d_o = 0)
     obstacle_length: float = 5.0  # m
     k_geodesic: float = 0.0  # 1/m of cost-weighted path length G (agents.geodesic)
+    k_linger: float = 0.0  # cost per step at or beyond linger_length (not potential-based)
+    linger_length: float = 15.0  # m
     geodesic_resolution: float = 2.0  # m, grid of G
     geodesic_margin: float = 25.0  # m, clearance below which the path cost rises
     geodesic_penalty: float = 2.0  # extra path cost per metre at zero clearance
     scale: float = 1.0
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"shaping {f.name} must be a finite number, got {value!r}")
+        for name in ("length", "near_length", "obstacle_length", "linger_length"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"shaping {name} must be > 0 m, got {getattr(self, name)!r}")
+        if self.k_linger < 0:
+            raise ValueError(f"shaping k_linger must be >= 0 (a cost per step), got {self.k_linger!r}")
+
     @property
     def active(self) -> bool:
         return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near, self.k_obstacle,
-                                      self.k_geodesic))
+                                      self.k_geodesic, self.k_linger))
 
     def field(self, harbour_name: str, berth_index: int):
         """The geodesic field this shaping reads (None when ``k_geodesic`` is 0)."""
@@ -85,12 +110,22 @@ class ShapingParams:
                               float(self.geodesic_margin), float(self.geodesic_penalty))
 
 
+def target_distance(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
+    """d_t (m): CG to the target point ``offset`` m from the berth towards open water, (…, 9) → (…)."""
+    x, y, psi = obs[..., 0], obs[..., 1], obs[..., 2]
+    return torch.hypot(x - p.offset * torch.sin(psi), y + p.offset * torch.cos(psi))
+
+
+def linger_cost(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
+    """k_linger · min(d_t, ℓ_linger) / ℓ_linger for raw observations (…, 9) → (…, 1) (≥ 0)."""
+    d = target_distance(obs, p)
+    return (p.k_linger * d.clamp(max=p.linger_length) / p.linger_length).unsqueeze(-1)
+
+
 def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
     """Φ(s) for raw observations (…, 9) → (…, 1); ``field`` is ``p.field(...)`` when k_geodesic ≠ 0."""
-    x, y, psi, u, v = obs[..., 0], obs[..., 1], obs[..., 2], obs[..., 3], obs[..., 4]
-    tx = x - p.offset * torch.sin(psi)
-    ty = y + p.offset * torch.cos(psi)
-    d = torch.hypot(tx, ty)
+    psi, u, v = obs[..., 2], obs[..., 3], obs[..., 4]
+    d = target_distance(obs, p)
     near = torch.exp(-d / p.length)
     phi = -p.k_dist * d - (p.k_heading * psi.abs() / torch.pi + p.k_speed * torch.hypot(u, v)) * near
     if p.k_near:
@@ -107,7 +142,7 @@ def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
 
 
 class DockingShaping(Transform):
-    """Adds ``scale · (Φ(s') - Φ(s))`` to ``reward``; carries Φ(s) as ``shaping_potential``.
+    """Adds ``scale · (Φ(s') - Φ(s) - linger(s'))`` to ``reward``; carries Φ(s) as ``shaping_potential``.
 
     Must come before ``ObservationNorm`` in the transform stack (it reads raw observations).
     """
@@ -125,7 +160,10 @@ class DockingShaping(Transform):
         phi_next = potential(next_tensordict.get("observation"), self.params, self.field)
         phi = tensordict.get("shaping_potential")
         reward = next_tensordict.get("reward")
-        next_tensordict.set("reward", reward + self.params.scale * (phi_next - phi).to(reward.dtype))
+        extra = phi_next - phi
+        if self.params.k_linger:
+            extra = extra - linger_cost(next_tensordict.get("observation"), self.params)
+        next_tensordict.set("reward", reward + self.params.scale * extra.to(reward.dtype))
         next_tensordict.set("shaping_potential", phi_next)
         return next_tensordict
 

@@ -214,6 +214,37 @@ def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     assert potential(torch.tensor([[0.0, -1.5, 0.5, 1.0, 0, 0, 0, 0, 0]]), p).item() < 0
 
 
+def test_linger_cost_is_a_per_step_cost_on_the_distance_after_each_step(env):
+    """k_linger: shaped - raw = Φ(s_T) - Φ(s_0) - Σ_t k·min(d_t, ℓ)/ℓ, d_t recomputed here from (x̃, ỹ, ψ̃)."""
+    from agents.shaping import DockingShaping, ShapingParams, linger_cost, potential
+
+    p = ShapingParams(offset=1.5, k_dist=0.1, k_linger=0.05, linger_length=300.0)
+    raw_t = TransformedEnv(env, RewardSum())
+    shaped_t = TransformedEnv(env, Compose(RewardSum(), DockingShaping(p)))
+    check_env_specs(shaped_t)
+    act = lambda td: td.set("action", torch.full((3, 5), 0.3))  # noqa: E731
+    env.set_seed(7)
+    raw = raw_t.rollout(4, policy=act, break_when_any_done=False)
+    env.set_seed(7)
+    shaped = shaped_t.rollout(4, policy=act, break_when_any_done=False)
+    nxt = shaped["next", "observation"].double().numpy()  # (3, 4, 9)
+    d = np.hypot(nxt[..., 0] - 1.5 * np.sin(nxt[..., 2]), nxt[..., 1] + 1.5 * np.cos(nxt[..., 2]))
+    linger = (0.05 * np.minimum(d, 300.0) / 300.0).sum(1)
+    extra = (shaped["next", "reward"] - raw["next", "reward"]).sum(1).squeeze(-1).double()
+    phi = (potential(shaped["next", "observation"][:, -1], p) - potential(shaped["observation"][:, 0], p)).squeeze(-1)
+    torch.testing.assert_close(extra, phi.double() - torch.from_numpy(linger), rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(shaped["next", "episode_reward"], raw["next", "episode_reward"])
+    at = lambda dist: linger_cost(torch.tensor([[0.0, -1.5 - dist, 0, 0, 0, 0, 0, 0, 0]], dtype=torch.float64), p).item()  # noqa: E731
+    assert at(0.0) == 0.0 and at(150.0) == pytest.approx(0.025) and at(300.0) == at(1000.0) == pytest.approx(0.05)
+    assert ShapingParams(k_linger=0.05).active
+    with pytest.raises(ValueError, match="k_linger must be >= 0"):
+        ShapingParams(k_linger=-0.1)
+    with pytest.raises(ValueError, match="linger_length must be > 0"):
+        ShapingParams(k_linger=0.1, linger_length=0.0)
+    with pytest.raises(ValueError, match="k_near must be a finite number"):
+        ShapingParams(k_near=float("nan"))
+
+
 def test_near_field_potential_term():
     """k_near adds -k_near·ℓ·(1 - exp(-d/ℓ)): slope k_near at the berth, the same total for far points."""
     from agents.shaping import ShapingParams, potential

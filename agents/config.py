@@ -96,9 +96,30 @@ class EnvConfig:
     box_position0: float = 12.0  # m
     box_heading0: float = 30.0  # deg
     box_speed0: float = 1.0  # m/s
+    # Tighter docking box in training only (0 = the env's): the training env ends an episode
+    # as docked only inside train_box_position m / train_box_heading deg / train_box_speed m/s,
+    # each at most the env's; evaluation always uses the env's box. Why: the stochastic
+    # policy's noise carried it over the last metre, so tanh(μ) came to rest just outside the
+    # box (run s4-a-seed50 at 2.2 M frames: 49 of 60 starts rest 3.4-6 m from the berth,
+    # aligned, at 0.05 m/s); aiming at a smaller box leaves the deterministic policy a margin.
+    train_box_position: float = 0.0  # m
+    train_box_heading: float = 0.0  # deg
+    train_box_speed: float = 0.0  # m/s
     near_start_radius0: float = 15.0  # m
     near_start_heading0: float = 30.0  # deg
     near_curriculum_frames: int = 1_500_000
+
+
+def training_task(e: EnvConfig) -> dict:
+    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances."""
+    out = dict(e.task)
+    if e.train_box_position:
+        out["position_tolerance"] = float(e.train_box_position)
+    if e.train_box_heading:
+        out["heading_tolerance"] = math.radians(e.train_box_heading)
+    if e.train_box_speed:
+        out["speed_tolerance"] = float(e.train_box_speed)
+    return out
 
 
 @dataclass
@@ -232,6 +253,12 @@ class TrainConfig:
         need(t.heading_tolerance <= math.radians(c.env.box_heading0) <= math.pi, "env.box_heading0",
              f"[{math.degrees(t.heading_tolerance):.1f}, 180] deg")
         need(c.env.box_speed0 >= t.speed_tolerance, "env.box_speed0", f">= {t.speed_tolerance} m/s (the env's)")
+        for name, env_value, unit in (("train_box_position", t.position_tolerance, "m"),
+                                      ("train_box_heading", math.degrees(t.heading_tolerance), "deg"),
+                                      ("train_box_speed", t.speed_tolerance, "m/s")):
+            value = getattr(c.env, name)
+            need(isinstance(value, (int, float)) and (value == 0 or 0 < value <= env_value), f"env.{name}",
+                 f"0 (the env's) or (0, {env_value:g}] {unit} (at most the env's)")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")

@@ -450,6 +450,36 @@ def test_training_box_curriculum_ends_episodes_as_docked():
         cfg.validate()
 
 
+def test_tighter_training_box_docks_only_inside_it():
+    """env.train_box_*: the training env docks a vessel 2 m off the berth only if the box is ≥ 2 m;
+    env.task (what evaluation uses) is left as it was, and boxes larger than the env's are refused."""
+    from agents.config import training_task
+    from agents.torchrl_env import AsvDockingTorchEnv
+
+    cfg = TrainConfig()
+    cfg.env.train_box_position, cfg.env.train_box_heading, cfg.env.train_box_speed = 1.5, 5.0, 0.3
+    tight = training_task(cfg.env)
+    assert tight == {**cfg.env.task, "position_tolerance": 1.5, "heading_tolerance": math.radians(5.0),
+                     "speed_tolerance": 0.3}
+    assert "position_tolerance" not in cfg.env.task and training_task(TrainConfig().env) == TrainConfig().env.task
+    starts = [[-2.0, 0.0, 0.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+    outcomes = {}
+    for name, task in (("env", cfg.env.task), ("train", tight)):
+        env = AsvDockingTorchEnv(2, task=task)
+        env.reset()
+        env.vec.reset(options={"starts": starts})
+        outcomes[name] = env.step(TensorDict({"action": torch.zeros(2, 5)}, batch_size=[2]))["next", "outcome"]
+        env.close()
+    assert outcomes["env"].tolist() == [[1], [1]]  # both inside the env's 3 m box
+    assert outcomes["train"].tolist() == [[0], [1]]  # 2 m is outside the 1.5 m training box
+    cfg.validate()
+    for name, bad in (("train_box_position", 3.5), ("train_box_heading", 12.0), ("train_box_speed", -0.1)):
+        c = TrainConfig()
+        setattr(c.env, name, bad)
+        with pytest.raises(ValueError, match=f"env.{name}.*at most the env's"):
+            c.validate()
+
+
 def test_slip_starts_lie_behind_the_piers():
     """Slip starts: beside Pir 1 / Pir 2 on their far side from the berth and below their tips, with the
     env's clearance and start-velocity ranges; the straight line to the berth crosses the pier."""

@@ -59,7 +59,7 @@ class Evaluator:
 
     def run(self, policy: Callable[[np.ndarray], np.ndarray]) -> dict:
         t0 = time.perf_counter()
-        outcomes, returns, lengths = [], [], []
+        outcomes, returns, lengths, finals = [], [], [], []
         for lo in range(0, len(self.starts), self.batch):
             chunk = self.starts[lo:lo + self.batch]
             m = len(chunk)
@@ -68,6 +68,7 @@ class Evaluator:
             done = np.zeros(m, dtype=bool)
             ret, length = np.zeros(m), np.zeros(m, dtype=np.int64)
             outcome = np.full(m, "running", dtype=object)
+            final = np.zeros_like(obs, dtype=np.float64)
             while not done.all():
                 obs, reward, terminated, truncated, info = vec.step(policy(obs))
                 live = ~done
@@ -75,10 +76,12 @@ class Evaluator:
                 length[live] += 1
                 ended = (terminated | truncated) & live
                 outcome[ended] = info["outcome"][ended]
+                final[ended] = obs[ended]  # NEXT_STEP autoreset: the episode's last observation
                 done |= ended
             outcomes.extend(outcome.tolist())
             returns.extend(ret.tolist())
             lengths.extend(length.tolist())
+            finals.extend(np.round(final, 4).tolist())
         outcomes_arr = np.array(outcomes)
         n = len(outcomes)
         rates = {f"{o}_rate": float(np.mean(outcomes_arr == o)) for o in OUTCOMES}
@@ -93,12 +96,45 @@ class Evaluator:
             "outcomes": outcomes,
             "returns": [round(r, 4) for r in returns],
             "lengths": [int(x) for x in lengths],
+            "final_observations": finals,  # (n, 9): x̃, ỹ, ψ̃, u, v, r, l, d_o, ψ̃_o at each episode's end
         }
 
     def close(self) -> None:
         for vec in self._vecs.values():
             vec.close()
         self._vecs.clear()
+
+
+def start_regions(starts: np.ndarray, harbour="trondheim", depth: float = 200.0, above_tip: float = 40.0) -> np.ndarray:
+    """Name of each start's region: ``"slip <pier>"`` (behind a pier, where the straight line to the
+    berth runs through it: ``agents.torchrl_env.slip_regions`` widened to ``depth`` m and
+    ``above_tip`` m past the pier's tip) or ``"open water"``."""
+    from envs.harbour import get_harbour
+
+    from .torchrl_env import slip_regions
+
+    h = get_harbour(harbour)
+    xy = np.asarray(starts, dtype=np.float64)[:, :2]
+    out = np.full(len(xy), "open water", dtype=object)
+    for name, (x0, y0, x1, y1) in slip_regions(h, depth, named=True):
+        inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1 + above_tip)
+        out[inside] = f"slip {name}"
+    return out
+
+
+def region_table(starts: np.ndarray, outcomes, final_obs, harbour="trondheim") -> list[dict]:
+    """Outcome rates by start region, plus the timeouts that end within 30 m of the berth."""
+    regions = start_regions(starts, harbour)
+    outcomes = np.asarray(outcomes)
+    rows = []
+    for r in sorted(set(regions.tolist()), key=lambda n: (n != "open water", n)):
+        m = regions == r
+        rows.append({"region": r, "starts": int(m.sum()),
+                     **{o: float(np.mean(outcomes[m] == o)) for o in OUTCOMES}})
+    f = np.asarray(final_obs, dtype=np.float64)
+    near = (outcomes == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
+    rows.append({"region": "timeouts ending < 30 m from the berth", "starts": int(near.sum())})
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--env", default=None, help="env id (default: the policy file's)")
     p.add_argument("--batch", type=int, default=100)
     p.add_argument("--out", default=None, help="JSON file for the result")
+    p.add_argument("--by-region", action="store_true",
+                   help="also print outcome rates by start region (open water, behind each pier)")
     args = p.parse_args(argv)
     policy = load_policy(args.policy)
     env_id = args.env or policy.info["env_id"]
@@ -125,8 +163,13 @@ def main(argv: list[str] | None = None) -> int:
     ev = Evaluator(env_id, starts, kwargs, task, batch=args.batch)
     res = ev.run(policy)
     ev.close()
-    summary = {k: v for k, v in res.items() if k not in ("outcomes", "returns", "lengths")}
+    summary = {k: v for k, v in res.items() if k not in ("outcomes", "returns", "lengths", "final_observations")}
     print(json.dumps({"policy": args.policy, "env_id": env_id, "seed": args.seed, **summary}, indent=2))
+    if args.by_region:
+        harbour = {**cfg.get("kwargs", {}), **kwargs}.get("harbour", "trondheim")
+        for row in region_table(starts, res["outcomes"], res["final_observations"], harbour):
+            rates = " ".join(f"{o} {row[o]:.3f}" for o in OUTCOMES if o in row)
+            print(f"{row['region']:40s} n={row['starts']:5d} {rates}")
     if args.out:
         write_json(args.out, {**provenance(), "policy": args.policy, "policy_frames": policy.info.get("frames"),
                               "env_id": env_id, "seed": args.seed, "starts_rule": "start k = reset(seed=seed+k)",

@@ -53,9 +53,10 @@ def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | No
     return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, **kwargs)
 
 
-def slip_regions(harbour, depth: float = 160.0) -> list[tuple[float, float, float, float]]:
+def slip_regions(harbour, depth: float = 160.0, *, named: bool = False) -> list:
     """(xmin, ymin, xmax, ymax) boxes, m, beside each pier on its far side from the berth and
-    below its tip, ``depth`` m wide: where the straight line to the berth runs through the pier."""
+    below its tip, ``depth`` m wide: where the straight line to the berth runs through the pier.
+    ``named``: (pier name, box) pairs instead."""
     out = []
     bx = harbour.berth.x
     for o in harbour.obstacles:
@@ -65,9 +66,12 @@ def slip_regions(harbour, depth: float = 160.0) -> list[tuple[float, float, floa
         x0, y0 = pts.min(axis=0)
         x1, y1 = pts.max(axis=0)
         if bx < x0:
-            out.append((x1, y0, x1 + depth, y1))
+            box = (x1, y0, x1 + depth, y1)
         elif bx > x1:
-            out.append((x0 - depth, y0, x0, y1))
+            box = (x0 - depth, y0, x0, y1)
+        else:
+            continue
+        out.append((o.name, box) if named else box)
     return out
 
 

@@ -294,6 +294,31 @@ def test_draw_starts_rule_and_evaluator_outcomes():
     ev.close()
     assert res["episodes"] == 5 and res["lengths"] == [6] * 5 and res["outcomes"] == ["timeout"] * 5
     assert res["timeout_rate"] == 1.0 and res["success_rate"] == 0.0
+    # The recorded last observation is the single env's after its 6th (and last) step.
+    single = gym.make("envs:AsvDocking-v0", max_episode_steps=6)
+    for k in (0, 4):
+        single.reset(seed=77 + k)
+        for _ in range(6):
+            last, *_ = single.step(np.zeros(5, dtype=np.float32))
+        np.testing.assert_allclose(res["final_observations"][k], last, atol=2e-4)
+    single.close()
+
+
+def test_start_regions_and_region_table():
+    """Starts behind Pir 1 / Pir 2 (straight line to the berth through the pier) vs open water."""
+    from agents.evaluate import region_table, start_regions
+
+    starts = np.array([[300.0, 50.0], [-350.0, 50.0], [0.0, 200.0], [300.0, 150.0], [300.0, 200.0], [-100.0, 60.0]])
+    regions = start_regions(np.hstack([starts, np.zeros((6, 4))]))
+    assert regions.tolist() == ["slip pir2", "slip pir1", "open water", "slip pir2", "open water", "open water"]
+    outcomes = ["crashed", "timeout", "docked", "docked", "docked", "timeout"]
+    final = np.zeros((6, 9))
+    final[1, :2], final[5, :2] = (200.0, 0.0), (3.0, 4.0)  # one timeout far away, one 5 m from the berth
+    rows = {r["region"]: r for r in region_table(np.hstack([starts, np.zeros((6, 4))]), outcomes, final)}
+    assert rows["open water"] == {"region": "open water", "starts": 3, "docked": 2 / 3, "crashed": 0.0,
+                                  "timeout": 1 / 3}
+    assert rows["slip pir2"]["starts"] == 2 and rows["slip pir2"]["crashed"] == 0.5
+    assert rows["timeouts ending < 30 m from the berth"]["starts"] == 1
 
 
 def test_config_file_then_overrides(tmp_path):

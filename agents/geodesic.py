@@ -15,6 +15,9 @@ directions φ apart is at most 1/cos(φ/2) - 1 too long, 2.75 % here against the
     c(p) = 1 + penalty · clip((margin - s(p)) / margin, 0, 1)²,   s = signed clearance (m)
 
 so the geodesics keep off quays and pier tips (the hull reaches 19.3 m ahead of the CG);
+with ``free_radius`` R > 0 the penalty fades in between R and 2R from the berth point (factor
+clip((r - R) / R, 0, 1)), so that near the berth, which lies beside a quay, G is the plain
+path length and its pull points straight at the berth;
 cells inside obstacles or outside the water cost ``solid_cost`` (finite, so that G is
 defined wherever a CG can be, e.g. during a contact).
 """
@@ -63,10 +66,14 @@ def _validate(resolution: float, margin: float, penalty: float, solid_cost: floa
 
 
 def cell_cost(clearance: np.ndarray, navigable: np.ndarray, margin: float, penalty: float,
-              solid_cost: float) -> np.ndarray:
-    """c(p) of the module docstring from signed clearance (m) and a water mask."""
+              solid_cost: float, berth_distance: np.ndarray | None = None, free_radius: float = 0.0) -> np.ndarray:
+    """c(p) of the module docstring from signed clearance (m), a water mask and, for
+    ``free_radius`` > 0, the distance (m) from the berth point."""
     z = np.clip((margin - clearance) / margin, 0.0, 1.0)
-    return np.where(navigable, 1.0 + penalty * z * z, solid_cost)
+    extra = penalty * z * z
+    if free_radius > 0:
+        extra = extra * np.clip((berth_distance - free_radius) / free_radius, 0.0, 1.0)
+    return np.where(navigable, 1.0 + extra, solid_cost)
 
 
 def solve_eikonal(cost: np.ndarray, source: tuple[int, int], resolution: float) -> np.ndarray:
@@ -98,11 +105,13 @@ def solve_eikonal(cost: np.ndarray, source: tuple[int, int], resolution: float) 
 
 @functools.lru_cache(maxsize=8)
 def geodesic_field(harbour_name: str, berth_index: int, resolution: float = 2.0, margin: float = 25.0,
-                   penalty: float = 2.0, solid_cost: float = 20.0) -> GeodesicField:
+                   penalty: float = 2.0, solid_cost: float = 20.0, free_radius: float = 0.0) -> GeodesicField:
     """G to berth ``berth_index`` of harbour ``harbour_name`` (cached: ~5 s for Trondheim at 2 m)."""
     from envs.harbour import get_harbour
 
     _validate(resolution, margin, penalty, solid_cost)
+    if not (math.isfinite(free_radius) and free_radius >= 0):
+        raise ValueError(f"geodesic free_radius must be a finite number >= 0 m, got {free_radius}")
     harbour = get_harbour(harbour_name).with_berth(berth_index)
     bx, by, bpsi = harbour.berth.pose
     xmin, ymin, xmax, ymax = harbour.bounds
@@ -115,7 +124,7 @@ def geodesic_field(harbour_name: str, berth_index: int, resolution: float = 2.0,
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
     clearance = harbour.signed_distance(pts).reshape(gx.shape)
     navigable = harbour.is_navigable(pts).reshape(gx.shape)
-    cost = cell_cost(clearance, navigable, margin, penalty, solid_cost)
+    cost = cell_cost(clearance, navigable, margin, penalty, solid_cost, np.hypot(gx - bx, gy - by), free_radius)
     values = solve_eikonal(cost, (-i_lo, -j_lo), resolution)
     if not np.all(np.isfinite(values)):
         raise ValueError(f"harbour {harbour_name!r}: some grid cells are unreachable from the berth")

@@ -82,6 +82,7 @@ class ShapingParams:
     geodesic_resolution: float = 2.0  # m, grid of G
     geodesic_margin: float = 25.0  # m, clearance below which the path cost rises
     geodesic_penalty: float = 2.0  # extra path cost per metre at zero clearance
+    geodesic_free_radius: float = 0.0  # m from the berth within which the penalty is off (fading to 2x)
     scale: float = 1.0
 
     def __post_init__(self) -> None:
@@ -107,7 +108,8 @@ class ShapingParams:
         from .geodesic import geodesic_field
 
         return geodesic_field(harbour_name, int(berth_index), float(self.geodesic_resolution),
-                              float(self.geodesic_margin), float(self.geodesic_penalty))
+                              float(self.geodesic_margin), float(self.geodesic_penalty),
+                              free_radius=float(self.geodesic_free_radius))
 
 
 def target_distance(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:

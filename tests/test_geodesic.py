@@ -41,6 +41,28 @@ def test_cost_rises_towards_obstacles_and_is_solid_inside():
     c = cell_cost(np.array([50.0, 25.0, 12.5, 0.0, -3.0]), np.array([True, True, True, True, False]),
                   margin=25.0, penalty=2.0, solid_cost=20.0)
     np.testing.assert_allclose(c, [1.0, 1.0, 1.5, 3.0, 20.0])
+    # free_radius R: no penalty within R of the berth, half of it at 1.5 R, all of it from 2 R.
+    c = cell_cost(np.zeros(4), np.ones(4, dtype=bool), 25.0, 2.0, 20.0, np.array([10.0, 30.0, 45.0, 90.0]), 30.0)
+    np.testing.assert_allclose(c, [1.0, 1.0, 2.0, 3.0])
+
+
+def test_free_radius_makes_g_the_straight_line_near_the_berth():
+    """Beside the quay the penalty bends G (the berth lies 12 m off it); with free_radius 40 m,
+    G from points in sight of the berth within 40 m is the straight line up to the stencil error,
+    and far away (behind Pir 2) it is the same field as without."""
+    bent = geodesic_field("trondheim", 0, 2.0, 25.0, 2.0)
+    free = geodesic_field("trondheim", 0, 2.0, 25.0, 2.0, free_radius=40.0)
+    near = np.array([[0.0, 6.0], [0.0, 20.0], [-20.0, 10.0], [24.0, 10.0], [10.0, 30.0]])
+    d = np.hypot(near[:, 0], near[:, 1])
+    assert np.all(bent(near) / d > 1.05)
+    rel = free(near) / d - 1
+    assert np.all(rel >= -0.01) and np.all(rel <= 1 / math.cos(math.atan(0.5) / 2) - 1 + 0.01)
+    far = np.array([[300.0, 50.0], [-350.0, 50.0]])
+    # Paths from far away cross the free disc too (shorter there), but keep the penalty elsewhere.
+    assert np.all(free(far) < bent(far)) and np.all(bent(far) - free(far) < 40.0)
+    assert np.all(free(far) > 1.1 * np.hypot(far[:, 0], far[:, 1]))
+    with pytest.raises(ValueError, match="free_radius must be"):
+        geodesic_field("trondheim", 0, free_radius=-1.0)
 
 
 def test_world_position_matches_mujoco_pose():

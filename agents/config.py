@@ -105,13 +105,19 @@ class EnvConfig:
     train_box_position: float = 0.0  # m
     train_box_heading: float = 0.0  # deg
     train_box_speed: float = 0.0  # m/s
+    # Dwell docking in training only (0 = off): a vessel docks only after train_dwell_steps
+    # consecutive control steps inside the training box (the env's, or train_box_*'s), so that
+    # noise that carries the hull through the box for one step no longer pays; the training
+    # env's own box is then shrunk to nothing (training_task). Evaluation is unchanged.
+    train_dwell_steps: int = 0
     near_start_radius0: float = 15.0  # m
     near_start_heading0: float = 30.0  # deg
     near_curriculum_frames: int = 1_500_000
 
 
 def training_task(e: EnvConfig) -> dict:
-    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances."""
+    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances
+    (with dwell docking, a position tolerance of 1 µm: the wrapper docks, not the env)."""
     out = dict(e.task)
     if e.train_box_position:
         out["position_tolerance"] = float(e.train_box_position)
@@ -119,7 +125,19 @@ def training_task(e: EnvConfig) -> dict:
         out["heading_tolerance"] = math.radians(e.train_box_heading)
     if e.train_box_speed:
         out["speed_tolerance"] = float(e.train_box_speed)
+    if e.train_dwell_steps:
+        out["position_tolerance"] = 1e-6
     return out
+
+
+def training_dwell_box(e: EnvConfig) -> tuple[float, float, float]:
+    """(position m, heading rad, speed m/s) of the box a vessel must hold for train_dwell_steps."""
+    from envs.task import DockingTask
+
+    t = DockingTask(**e.task)
+    return (float(e.train_box_position or t.position_tolerance),
+            math.radians(e.train_box_heading) if e.train_box_heading else t.heading_tolerance,
+            float(e.train_box_speed or t.speed_tolerance))
 
 
 @dataclass
@@ -259,6 +277,8 @@ class TrainConfig:
             value = getattr(c.env, name)
             need(isinstance(value, (int, float)) and (value == 0 or 0 < value <= env_value), f"env.{name}",
                  f"0 (the env's) or (0, {env_value:g}] {unit} (at most the env's)")
+        need(isinstance(c.env.train_dwell_steps, int) and c.env.train_dwell_steps >= 0, "env.train_dwell_steps",
+             "integer >= 0 (0 = off)")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
         need(c.logging.eval_episodes >= 1, "logging.eval_episodes", "integer >= 1")
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")

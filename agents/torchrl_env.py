@@ -89,6 +89,9 @@ class AsvDockingTorchEnv(EnvBase):
         self._box: tuple[float, float, float] | None = None  # training docking box (set_training_box)
         self._slip_mask: np.ndarray | None = None  # vessels that start behind the piers (set_slip_starts)
         n = self.vec.num_envs
+        self._dwell_steps = 0  # set_dwell: steps a vessel must stay in the dwell box to dock
+        self._dwell_box = (0.0, 0.0, 0.0)
+        self._dwell_count = np.zeros(n, dtype=np.int64)
         space = self.vec.single_observation_space
         low = torch.as_tensor(space.low).expand(n, 9).clone()
         high = torch.as_tensor(space.high).expand(n, 9).clone()
@@ -143,6 +146,7 @@ class AsvDockingTorchEnv(EnvBase):
                 starts[i] = self._draw_slip_start(i)
             options["starts"] = starts
         obs, _ = self.vec.reset(seed=seed, options=options)
+        self._dwell_count[mask] = 0
         return TensorDict({
             "observation": torch.from_numpy(obs),
             "outcome": self._zeros_long.clone(),
@@ -168,6 +172,22 @@ class AsvDockingTorchEnv(EnvBase):
                 reward = reward.copy()
                 reward[inside] += self._task.r_docked
                 terminated = terminated | inside
+        if self._dwell_steps:
+            # Dwell docking (training only): docked after _dwell_steps consecutive control steps
+            # inside the dwell box; the env's own box must not end episodes (agents.config).
+            pos, head, speed = self._dwell_box
+            inside = ((np.hypot(obs[:, 0], obs[:, 1]) <= pos) & (np.abs(obs[:, 2]) <= head)
+                      & (np.hypot(obs[:, 3], obs[:, 4]) <= speed)
+                      & (outcome == _OUTCOME_CODE["running"]) & ~terminated & ~truncated)
+            self._dwell_count = np.where(inside, self._dwell_count + 1, 0)
+            held = self._dwell_count >= self._dwell_steps
+            if held.any():
+                outcome = outcome.copy()
+                outcome[held] = _OUTCOME_CODE["docked"]
+                reward = reward.copy()
+                reward[held] += self._task.r_docked
+                terminated = terminated | held
+            self._dwell_count[terminated | truncated] = 0
         if self._replay_capacity and (terminated | truncated).any():
             failed = (terminated | truncated) & (outcome != _OUTCOME_CODE["docked"]) & self._replay_record
             if failed.any():
@@ -211,6 +231,19 @@ class AsvDockingTorchEnv(EnvBase):
             raise ValueError(f"training box {box} must contain the env's ({t.position_tolerance} m, "
                              f"{t.heading_tolerance:.4f} rad, {t.speed_tolerance} m/s)")
         self._box = (pos, head, speed)
+
+    def set_dwell(self, steps: int, box: tuple[float, float, float]) -> None:
+        """Training hook: a vessel docks (+r_docked, episode over) only after ``steps`` consecutive
+        control steps inside ``box`` = (position m, heading rad, speed m/s); 0 turns it off.
+        Build the env with a task whose own box never docks (``agents.config.training_task``)."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"dwell steps must be >= 0, got {steps}")
+        pos, head, speed = map(float, box)
+        if steps and not (pos > 0 and head > 0 and speed > 0):
+            raise ValueError(f"dwell box {box} must be positive in position, heading and speed")
+        self._dwell_steps, self._dwell_box = steps, (pos, head, speed)
+        self._dwell_count[:] = 0
 
     def set_max_start_distance(self, metres) -> None:
         """Curriculum hook: later random starts lie at most ``metres`` (one, or one per vessel)

@@ -192,11 +192,13 @@ class Trainer:
         torch.set_num_threads(cfg.collector.threads)
         seed_everything(cfg.seed)
 
-        from .config import training_task
+        from .config import training_dwell_box, training_task
 
         # The training env may dock only in a tighter box (env.train_box_*); evaluation uses env.task.
         self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs,
                                            task=training_task(cfg.env))
+        if cfg.env.train_dwell_steps:
+            self.base_env.set_dwell(cfg.env.train_dwell_steps, training_dwell_box(cfg.env))
         self.base_env.set_seed(cfg.seed)
         self.obs_norm = ObservationNorm(in_keys=["observation"], standard_normal=True)
         # RewardSum first: logged returns are the env's raw reward (before shaping/scaling);

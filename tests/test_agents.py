@@ -505,6 +505,34 @@ def test_tighter_training_box_docks_only_inside_it():
             c.validate()
 
 
+def test_dwell_docking_needs_consecutive_steps_in_the_box():
+    """env.train_dwell_steps = 3: a vessel at rest 1 m off the berth docks on its 3rd step (+r_docked
+    then, not before); one 8 m off never docks; the env's own box no longer ends episodes."""
+    from agents.config import training_dwell_box, training_task
+    from agents.torchrl_env import AsvDockingTorchEnv
+
+    cfg = TrainConfig()
+    cfg.env.train_dwell_steps = 3
+    task = training_task(cfg.env)
+    assert task["position_tolerance"] == 1e-6
+    assert training_dwell_box(cfg.env) == pytest.approx((3.0, math.radians(10.0), 0.5))
+    env = AsvDockingTorchEnv(2, task=task)
+    env.set_dwell(3, training_dwell_box(cfg.env))
+    env.reset()
+    env.vec.reset(options={"starts": [[-1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [-8.0, 0.0, 0.0, 0.0, 0.0, 0.0]]})
+    steps = [env.step(TensorDict({"action": torch.zeros(2, 5)}, batch_size=[2]))["next"] for _ in range(3)]
+    env.close()
+    assert [td["outcome"].tolist() for td in steps] == [[[0], [0]], [[0], [0]], [[1], [0]]]
+    assert [td["terminated"].tolist() for td in steps] == [[[False], [False]]] * 2 + [[[True], [False]]]
+    # the +50 comes on the step that completes the dwell, on top of that step's env reward
+    assert steps[2]["reward"][0].item() - steps[1]["reward"][0].item() == pytest.approx(50.0, abs=0.5)
+    with pytest.raises(ValueError, match="dwell steps must be >= 0"):
+        env.set_dwell(-1, (3.0, 0.1, 0.5))
+    cfg.env.train_dwell_steps = -2
+    with pytest.raises(ValueError, match="env.train_dwell_steps"):
+        cfg.validate()
+
+
 def test_slip_starts_lie_behind_the_piers():
     """Slip starts: beside Pir 1 / Pir 2 on their far side from the berth and below their tips, with the
     env's clearance and start-velocity ranges; the straight line to the berth crosses the pier."""

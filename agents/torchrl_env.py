@@ -75,6 +75,13 @@ def slip_regions(harbour, depth: float = 160.0, *, named: bool = False) -> list:
     return out
 
 
+def _in_box(obs: np.ndarray, box: tuple[float, float, float]) -> np.ndarray:
+    """Hulls within (position m, heading rad, speed m/s) of the berth, from observations (n, 9)."""
+    pos, head, speed = box
+    return ((np.hypot(obs[:, 0], obs[:, 1]) <= pos) & (np.abs(obs[:, 2]) <= head)
+            & (np.hypot(obs[:, 3], obs[:, 4]) <= speed))
+
+
 class AsvDockingTorchEnv(EnvBase):
     """``AsvDockingVectorEnv`` as a TorchRL ``EnvBase`` with batch_size ``[num_envs]``."""
 
@@ -159,34 +166,21 @@ class AsvDockingTorchEnv(EnvBase):
         action = tensordict.get("action").detach().cpu().numpy()
         obs, reward, terminated, truncated, info = self.vec.step(action)
         outcome = np.fromiter((_OUTCOME_CODE[s] for s in info["outcome"]), dtype=np.int64, count=self.num_envs)
+        running = (outcome == _OUTCOME_CODE["running"]) & ~terminated & ~truncated
         if self._box is not None:
             # Training docking box (paper eq. 2's x̃, ỹ, ψ̃, u, v): inside it a running vessel
             # counts as docked, gets r_docked and ends its episode; the collector resets it.
-            pos, head, speed = self._box
-            inside = ((np.hypot(obs[:, 0], obs[:, 1]) <= pos) & (np.abs(obs[:, 2]) <= head)
-                      & (np.hypot(obs[:, 3], obs[:, 4]) <= speed)
-                      & (outcome == _OUTCOME_CODE["running"]) & ~terminated & ~truncated)
+            inside = _in_box(obs, self._box) & running
             if inside.any():
-                outcome = outcome.copy()
-                outcome[inside] = _OUTCOME_CODE["docked"]
-                reward = reward.copy()
-                reward[inside] += self._task.r_docked
-                terminated = terminated | inside
+                outcome, reward, terminated = self._dock(inside, outcome, reward, terminated)
+                running = running & ~inside
         if self._dwell_steps:
             # Dwell docking (training only): docked after _dwell_steps consecutive control steps
             # inside the dwell box; the env's own box must not end episodes (agents.config).
-            pos, head, speed = self._dwell_box
-            inside = ((np.hypot(obs[:, 0], obs[:, 1]) <= pos) & (np.abs(obs[:, 2]) <= head)
-                      & (np.hypot(obs[:, 3], obs[:, 4]) <= speed)
-                      & (outcome == _OUTCOME_CODE["running"]) & ~terminated & ~truncated)
-            self._dwell_count = np.where(inside, self._dwell_count + 1, 0)
+            self._dwell_count = np.where(_in_box(obs, self._dwell_box) & running, self._dwell_count + 1, 0)
             held = self._dwell_count >= self._dwell_steps
             if held.any():
-                outcome = outcome.copy()
-                outcome[held] = _OUTCOME_CODE["docked"]
-                reward = reward.copy()
-                reward[held] += self._task.r_docked
-                terminated = terminated | held
+                outcome, reward, terminated = self._dock(held, outcome, reward, terminated)
             self._dwell_count[terminated | truncated] = 0
         if self._replay_capacity and (terminated | truncated).any():
             failed = (terminated | truncated) & (outcome != _OUTCOME_CODE["docked"]) & self._replay_record
@@ -202,6 +196,13 @@ class AsvDockingTorchEnv(EnvBase):
             "terminated": term,
             "truncated": trunc,
         }, batch_size=self.batch_size, device=self.device)
+
+    def _dock(self, mask, outcome, reward, terminated):
+        """Vessels in ``mask`` end their episode docked, with r_docked added (new arrays)."""
+        outcome, reward = outcome.copy(), reward.copy()
+        outcome[mask] = _OUTCOME_CODE["docked"]
+        reward[mask] += self._task.r_docked
+        return outcome, reward, terminated | mask
 
     def _set_seed(self, seed: int | None) -> None:
         # Consumed by the next reset: vessel i's start generator is seeded seed + i.

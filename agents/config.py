@@ -115,9 +115,8 @@ class EnvConfig:
     near_curriculum_frames: int = 1_500_000
 
 
-def training_task(e: EnvConfig) -> dict:
-    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances
-    (with dwell docking, a position tolerance of 1 µm: the wrapper docks, not the env)."""
+def _with_train_box(e: EnvConfig) -> dict:
+    """``e.task`` with the train_box_* tolerances (those that are set) in DockingTask units."""
     out = dict(e.task)
     if e.train_box_position:
         out["position_tolerance"] = float(e.train_box_position)
@@ -125,6 +124,13 @@ def training_task(e: EnvConfig) -> dict:
         out["heading_tolerance"] = math.radians(e.train_box_heading)
     if e.train_box_speed:
         out["speed_tolerance"] = float(e.train_box_speed)
+    return out
+
+
+def training_task(e: EnvConfig) -> dict:
+    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances
+    (with dwell docking, a position tolerance of 1 µm: the wrapper docks, not the env)."""
+    out = _with_train_box(e)
     if e.train_dwell_steps:
         out["position_tolerance"] = 1e-6
     return out
@@ -134,10 +140,8 @@ def training_dwell_box(e: EnvConfig) -> tuple[float, float, float]:
     """(position m, heading rad, speed m/s) of the box a vessel must hold for train_dwell_steps."""
     from envs.task import DockingTask
 
-    t = DockingTask(**e.task)
-    return (float(e.train_box_position or t.position_tolerance),
-            math.radians(e.train_box_heading) if e.train_box_heading else t.heading_tolerance,
-            float(e.train_box_speed or t.speed_tolerance))
+    t = DockingTask(**_with_train_box(e))
+    return (t.position_tolerance, t.heading_tolerance, t.speed_tolerance)
 
 
 @dataclass

@@ -187,20 +187,25 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys):
     assert "corrupt" in capsys.readouterr().err
 
 
+def _raw_and_shaped_rollouts(env, shaping, seed: int, steps: int = 4):
+    """The same 4 steps (constant action 0.3) with and without ``shaping``, both with RewardSum."""
+    raw_t = TransformedEnv(env, RewardSum())
+    shaped_t = TransformedEnv(env, Compose(RewardSum(), shaping))
+    check_env_specs(shaped_t)
+    act = lambda td: td.set("action", torch.full((env.num_envs, 5), 0.3))  # noqa: E731
+    env.set_seed(seed)
+    raw = raw_t.rollout(steps, policy=act, break_when_any_done=False)
+    env.set_seed(seed)
+    return raw, shaped_t.rollout(steps, policy=act, break_when_any_done=False)
+
+
 def test_shaping_is_potential_based_and_keeps_raw_returns(env):
     """Shaped rewards telescope to Φ(s_T) - Φ(s_0) per episode; RewardSum logs the raw return."""
     from agents.shaping import DockingShaping, ShapingParams, potential
 
     p = ShapingParams(offset=1.5, k_dist=0.1, k_heading=2.0, k_speed=1.0, length=20.0, k_geodesic=0.05)
-    raw_t = TransformedEnv(env, RewardSum())
     shaping = DockingShaping(p, "trondheim", 0)
-    shaped_t = TransformedEnv(env, Compose(RewardSum(), shaping))
-    check_env_specs(shaped_t)
-    zero = lambda td: td.set("action", torch.full((3, 5), 0.3))  # noqa: E731
-    env.set_seed(5)
-    raw = raw_t.rollout(4, policy=zero, break_when_any_done=False)
-    env.set_seed(5)
-    shaped = shaped_t.rollout(4, policy=zero, break_when_any_done=False)
+    raw, shaped = _raw_and_shaped_rollouts(env, shaping, seed=5)
     obs0 = shaped["observation"][:, 0]
     obs_t = shaped["next", "observation"][:, -1]
     extra = (shaped["next", "reward"] - raw["next", "reward"]).sum(1)
@@ -219,14 +224,7 @@ def test_linger_cost_is_a_per_step_cost_on_the_distance_after_each_step(env):
     from agents.shaping import DockingShaping, ShapingParams, linger_cost, potential
 
     p = ShapingParams(offset=1.5, k_dist=0.1, k_linger=0.05, linger_length=300.0)
-    raw_t = TransformedEnv(env, RewardSum())
-    shaped_t = TransformedEnv(env, Compose(RewardSum(), DockingShaping(p)))
-    check_env_specs(shaped_t)
-    act = lambda td: td.set("action", torch.full((3, 5), 0.3))  # noqa: E731
-    env.set_seed(7)
-    raw = raw_t.rollout(4, policy=act, break_when_any_done=False)
-    env.set_seed(7)
-    shaped = shaped_t.rollout(4, policy=act, break_when_any_done=False)
+    raw, shaped = _raw_and_shaped_rollouts(env, DockingShaping(p), seed=7)
     nxt = shaped["next", "observation"].double().numpy()  # (3, 4, 9)
     d = np.hypot(nxt[..., 0] - 1.5 * np.sin(nxt[..., 2]), nxt[..., 1] + 1.5 * np.cos(nxt[..., 2]))
     linger = (0.05 * np.minimum(d, 300.0) / 300.0).sum(1)

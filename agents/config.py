@@ -186,6 +186,10 @@ class LossConfig:
     std_anneal_start: int = 0
     std_anneal_frames: int = 0
     final_log_std: float = -2.3  # σ 0.10 (bias +1.2 kN per azimuth)
+    # State-dependent log std (agents.models.GaussianHead): a linear layer on the actor's last
+    # hidden layer instead of one vector, starting at init_log_std everywhere; lets the policy
+    # explore open water and keep still beside the quay. The mean network is unchanged.
+    state_std: bool = False
     hidden: int = 400  # actor 9 -> hidden -> hidden -> 5 and critic 9 -> hidden -> hidden -> 1 (paper §II-B)
 
 

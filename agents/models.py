@@ -54,28 +54,57 @@ class Symlog(nn.Module):
 
 
 class GaussianHead(nn.Module):
-    """μ = MLP(obs); σ = exp(log_std) (a learned vector, state independent)."""
+    """μ = MLP(obs); σ = exp(log_std), a learned vector (state independent) or, with
+    ``state_std``, a linear layer on the MLP's last hidden layer (400 → 5).
 
-    def __init__(self, hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False):
+    Why a state-dependent σ: the berth lies 2 m of clearance from the quay, and one σ for
+    the whole harbour is either enough noise to explore 400 m of water or little enough not
+    to bump the quay at the berth. A crash costs -50, so with one σ the stochastic policy
+    learned to keep off the quay and the deterministic one rested 3-16 m out (session 4).
+    With ``state_std`` the policy can be quiet beside the quay and noisy in open water. The
+    layer starts at zero weights and bias ``init_log_std``: the initial policy is the same.
+    The mean μ is the same 9 → 400 → 400 → 5 MLP either way (the policy file holds only it).
+    """
+
+    def __init__(self, hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False,
+                 state_std: bool = False):
         super().__init__()
         self.symlog = bool(symlog)
+        self.state_std = bool(state_std)
         self.mlp = MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=[hidden, hidden],
                        activation_class=nn.ReLU)
-        self.log_std = nn.Parameter(torch.full((ACT_DIM,), float(init_log_std)))
+        if self.state_std:
+            self.log_std_layer = nn.Linear(hidden, ACT_DIM)
+            nn.init.zeros_(self.log_std_layer.weight)
+            nn.init.constant_(self.log_std_layer.bias, float(init_log_std))
+        else:
+            self.log_std = nn.Parameter(torch.full((ACT_DIM,), float(init_log_std)))
         self.max_log_std = 2.0  # an annealed cap may lower it (agents.train.log_std_cap)
         # Small last layer: the initial policy starts near tanh(0) = 0 with little bias.
         last = self.mlp[-1]
         nn.init.orthogonal_(last.weight, gain=0.01)
         nn.init.zeros_(last.bias)
 
+    def log_scale(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(μ, log σ) for a batch of normalised observations, both fp32 (the log-probs
+        need it, even under bf16 autocast)."""
+        x = symlog(obs) if self.symlog else obs
+        if not self.state_std:
+            loc = self.mlp(x).float()
+            return loc, self.log_std.float().expand_as(loc)
+        h = x
+        for layer in list(self.mlp)[:-1]:  # the hidden layers; the last Linear gives μ
+            h = layer(h)
+        return self.mlp[-1](h).float(), self.log_std_layer(h).float()
+
     def forward(self, obs: torch.Tensor):
-        loc = self.mlp(symlog(obs) if self.symlog else obs).float()  # fp32 even under bf16 autocast (the log-probs need it)
-        scale = self.log_std.clamp(-5.0, self.max_log_std).exp().expand_as(loc)
-        return loc, scale
+        loc, log_std = self.log_scale(obs)
+        return loc, log_std.clamp(-5.0, self.max_log_std).exp()
 
 
-def make_actor(hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False) -> ProbabilisticActor:
-    module = TensorDictModule(GaussianHead(hidden, init_log_std, symlog), in_keys=["observation"], out_keys=["loc", "scale"])
+def make_actor(hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False,
+               state_std: bool = False) -> ProbabilisticActor:
+    module = TensorDictModule(GaussianHead(hidden, init_log_std, symlog, state_std), in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
         distribution_kwargs={"low": -1.0, "high": 1.0, "tanh_loc": False},

@@ -236,7 +236,8 @@ class Trainer:
             self.obs_norm.loc = resume_payload["obs_loc"].clone()
             self.obs_norm.scale = resume_payload["obs_scale"].clone()
 
-        self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std, symlog=cfg.env.obs_symlog)
+        self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std, symlog=cfg.env.obs_symlog,
+                                state_std=cfg.loss.state_std)
         self.head = self.actor.module[0].module  # GaussianHead
         self.critic = make_critic(cfg.loss.hidden, symlog=cfg.env.obs_symlog)
         if warm is not None:
@@ -339,7 +340,9 @@ class Trainer:
         torch.set_num_threads(cfg.collector.threads)
         stats = {k: v / steps for k, v in sums.items()}
         stats["lr"] = lr
-        stats["action_std"] = float(self.head.log_std.detach().clamp(-5, self.head.max_log_std).exp().mean())
+        with torch.no_grad():  # σ averaged over the batch's states (one vector unless loss.state_std)
+            _, scale = self.head(data["observation"][:4096])
+        stats["action_std"] = float(scale.mean())
         return stats
 
     @staticmethod

@@ -386,6 +386,49 @@ def test_log_std_cap_schedule_bounds_the_exploration_noise():
         cfg.validate()
 
 
+def test_state_dependent_std_starts_flat_learns_per_state_and_leaves_the_mean_alone(tmp_path):
+    """loss.state_std: σ comes from a layer on the last hidden layer. It starts at
+    exp(init_log_std) in every state with the same μ as the plain head, PPO's gradient then
+    makes it differ between states, and the policy file (μ only) still matches the actor."""
+    from agents.models import GaussianHead
+
+    torch.manual_seed(3)
+    plain, head = GaussianHead(32, init_log_std=-1.0), GaussianHead(32, init_log_std=-1.0, state_std=True)
+    head.mlp.load_state_dict(plain.mlp.state_dict())
+    obs = torch.randn(64, 9) * 3
+    loc, scale = head(obs)
+    np.testing.assert_array_equal(loc.detach().numpy(), plain(obs)[0].detach().numpy())
+    np.testing.assert_allclose(scale.detach().numpy(), np.exp(-1.0), rtol=1e-6)
+    # Hand-computed μ and log σ from the layers' weights.
+    h = torch.relu(head.mlp[2](torch.relu(head.mlp[0](obs))))
+    with torch.no_grad():
+        head.log_std_layer.weight.normal_(0.0, 0.1)
+        np.testing.assert_allclose(head(obs)[1].numpy(),
+                                   (h @ head.log_std_layer.weight.T + head.log_std_layer.bias).exp().numpy(), rtol=1e-5)
+        head.log_std_layer.weight.zero_()
+    # Log-likelihood ascent on samples that are wide for some states and narrow for others.
+    wide = obs[:, 0] > 0
+    target = torch.where(wide[:, None], torch.randn(64, 5), 0.01 * torch.randn(64, 5))
+    opt = torch.optim.Adam([head.log_std_layer.weight, head.log_std_layer.bias], lr=0.05)
+    for _ in range(200):
+        mu, s = head(obs)
+        nll = (((target - mu.detach()) / s) ** 2 / 2 + s.log()).mean()
+        opt.zero_grad()
+        nll.backward()
+        opt.step()
+    _, s = head(obs)
+    assert s[wide].mean() > 3 * s[~wide].mean()
+    # The policy file holds μ's MLP alone: load_policy still equals the actor's tanh(μ).
+    actor = make_actor(32, init_log_std=-1.0, state_std=True)
+    actor.module[0].module.load_state_dict(head.state_dict())
+    path = tmp_path / "p.pt"
+    save_policy(path, head.mlp, torch.zeros(9), torch.ones(9), env_id="AsvDocking-v0", env_config={},
+                train_config={}, frames=1, git_revision="abc")
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        expected = actor(TensorDict({"observation": obs}, [64]))["action"].numpy()
+    np.testing.assert_allclose(load_policy(path)(obs.numpy()), expected, rtol=0, atol=1e-6)
+
+
 def test_failure_replay_restarts_from_failed_starts():
     """Replay vessels restart from starts of episodes that failed on the recording vessels."""
     from agents.torchrl_env import AsvDockingTorchEnv

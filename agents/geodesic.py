@@ -18,6 +18,12 @@ so the geodesics keep off quays and pier tips (the hull reaches 19.3 m ahead of 
 with ``free_radius`` R > 0 the penalty fades in between R and 2R from the berth point (factor
 clip((r - R) / R, 0, 1)), so that near the berth, which lies beside a quay, G is the plain
 path length and its pull points straight at the berth;
+with ``margin_kinds`` (e.g. ``("pier",)``) only obstacles of those kinds raise the cost, so
+that G is the straight line wherever the berth is in sight clear of the piers' margin
+(beside the quay too), and bends only round the pier tips; with ``line_of_sight`` G is
+exactly |p - p_berth| wherever that segment crosses only cost-1 water (no stencil error, so
+the pull there is the straight-line pull, in direction and size) and Dijkstra from those
+cells elsewhere, which is continuous across the edge of sight;
 cells inside obstacles or outside the water cost ``solid_cost`` (finite, so that G is
 defined wherever a CG can be, e.g. during a contact).
 """
@@ -76,10 +82,13 @@ def cell_cost(clearance: np.ndarray, navigable: np.ndarray, margin: float, penal
     return np.where(navigable, 1.0 + extra, solid_cost)
 
 
-def solve_eikonal(cost: np.ndarray, source: tuple[int, int], resolution: float) -> np.ndarray:
+def solve_eikonal(cost: np.ndarray, source: tuple[int, int], resolution: float,
+                  seeds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Shortest cost-weighted path length (m) from ``source`` (row, col) to every cell.
 
     An edge between cells a, b of length L (m) costs L · (c_a + c_b) / 2 (trapezoid rule).
+    ``seeds`` = (flat cell indices, values m): those cells start at their values instead
+    (a virtual source joined to each by an edge of that length), the source at 0.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -97,21 +106,74 @@ def solve_eikonal(cost: np.ndarray, source: tuple[int, int], resolution: float) 
         rows.append(a.ravel())
         cols.append(b.ravel())
         weights.append(w.ravel())
+    n = ny * nx
+    if seeds is not None:  # node n is the virtual source; an edge of weight 0 would be dropped
+        cells, values = np.asarray(seeds[0], dtype=np.int64), np.asarray(seeds[1], dtype=np.float64)
+        cells, values = np.append(cells, idx[source]), np.append(values, 0.0)
+        rows.append(np.full(cells.size, n))
+        cols.append(cells)
+        weights.append(values + 1e-9)
     r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-    graph = coo_matrix((w, (r, c)), shape=(ny * nx, ny * nx)).tocsr()
-    dist = dijkstra(graph, directed=False, indices=int(idx[source]))
+    size = n + (seeds is not None)
+    graph = coo_matrix((w, (r, c)), shape=(size, size)).tocsr()
+    start = n if seeds is not None else int(idx[source])
+    dist = dijkstra(graph, directed=False, indices=start)[:n]
+    if seeds is not None:
+        dist = np.maximum(dist - 1e-9, 0.0)
     return dist.reshape(ny, nx)
+
+
+def in_sight(blocked: np.ndarray, source: tuple[int, int], rays: int = 16384) -> np.ndarray:
+    """Cells whose straight segment to ``source`` (row, col) crosses no ``blocked`` cell.
+
+    Ray casting from the source: each of ``rays`` rays is sampled every half cell up to its
+    first blocked cell (nearest-cell test); a cell is in sight when it lies short of that
+    point on both rays that bracket its bearing (at 1000 m rays are 0.4 m apart)."""
+    ny, nx = blocked.shape
+    si, sj = source
+    r_max = math.hypot(max(si, ny - 1 - si), max(sj, nx - 1 - sj)) + 1.0
+    radii = np.arange(0.0, r_max, 0.5)  # cells
+    theta = 2 * np.pi * np.arange(rays) / rays
+    reach = np.empty(rays)
+    for k0 in range(0, rays, 1024):
+        t = theta[k0:k0 + 1024, None]
+        ii = np.rint(si + radii * np.sin(t)).astype(np.int64)
+        jj = np.rint(sj + radii * np.cos(t)).astype(np.int64)
+        off = (ii < 0) | (ii >= ny) | (jj < 0) | (jj >= nx)
+        hit = off | blocked[ii.clip(0, ny - 1), jj.clip(0, nx - 1)]
+        hit[:, 0] = False  # the source's own cell
+        first = np.where(hit.any(axis=1), hit.argmax(axis=1), radii.size)
+        reach[k0:k0 + 1024] = np.where(first < radii.size, radii[np.minimum(first, radii.size - 1)], r_max)
+    gi, gj = np.mgrid[0:ny, 0:nx]
+    r = np.hypot(gi - si, gj - sj)
+    k = np.floor(np.mod(np.arctan2(gi - si, gj - sj), 2 * np.pi) / (2 * np.pi) * rays).astype(np.int64) % rays
+    return (r < np.minimum(reach[k], reach[(k + 1) % rays]) - 0.5) & ~blocked
+
+
+def parse_margin_kinds(kinds: str | tuple[str, ...]) -> tuple[str, ...]:
+    """("pier", ...) from "pier,quay" or a tuple; () = every obstacle. Unknown kinds are an error."""
+    from envs.harbour import OBSTACLE_KINDS
+
+    if isinstance(kinds, str):
+        kinds = tuple(k.strip() for k in kinds.split(",") if k.strip())
+    bad = [k for k in kinds if k not in OBSTACLE_KINDS]
+    if bad:
+        raise ValueError(f"geodesic margin kinds {bad} unknown; allowed: {list(OBSTACLE_KINDS)} "
+                         "(comma-separated, empty = every obstacle)")
+    return tuple(sorted(set(kinds)))
 
 
 @functools.lru_cache(maxsize=8)
 def geodesic_field(harbour_name: str, berth_index: int, resolution: float = 2.0, margin: float = 25.0,
-                   penalty: float = 2.0, solid_cost: float = 20.0, free_radius: float = 0.0) -> GeodesicField:
+                   penalty: float = 2.0, solid_cost: float = 20.0, free_radius: float = 0.0,
+                   margin_kinds: tuple[str, ...] = (), line_of_sight: bool = False) -> GeodesicField:
     """G to berth ``berth_index`` of harbour ``harbour_name`` (cached: ~5 s for Trondheim at 2 m)."""
-    from envs.harbour import get_harbour
+    from envs.harbour import as_polygon, get_harbour, signed_distance_to_polygons
 
     _validate(resolution, margin, penalty, solid_cost)
     if not (math.isfinite(free_radius) and free_radius >= 0):
         raise ValueError(f"geodesic free_radius must be a finite number >= 0 m, got {free_radius}")
+    margin_kinds = parse_margin_kinds(margin_kinds)
     harbour = get_harbour(harbour_name).with_berth(berth_index)
     bx, by, bpsi = harbour.berth.pose
     xmin, ymin, xmax, ymax = harbour.bounds
@@ -122,10 +184,22 @@ def geodesic_field(harbour_name: str, berth_index: int, resolution: float = 2.0,
     ys = by + resolution * np.arange(i_lo, i_hi + 1)
     gx, gy = np.meshgrid(xs, ys)
     pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    clearance = harbour.signed_distance(pts).reshape(gx.shape)
+    if margin_kinds:
+        polys = [as_polygon(o.outline) for o in harbour.obstacles if o.kind in margin_kinds]
+        if not polys:
+            raise ValueError(f"harbour {harbour_name!r} has no obstacle of kinds {list(margin_kinds)}")
+        clearance = signed_distance_to_polygons(pts, polys).reshape(gx.shape)
+    else:
+        clearance = harbour.signed_distance(pts).reshape(gx.shape)
     navigable = harbour.is_navigable(pts).reshape(gx.shape)
     cost = cell_cost(clearance, navigable, margin, penalty, solid_cost, np.hypot(gx - bx, gy - by), free_radius)
-    values = solve_eikonal(cost, (-i_lo, -j_lo), resolution)
+    source = (-i_lo, -j_lo)
+    seeds = None
+    if line_of_sight:  # exact straight line where the berth is in sight over cost-1 water
+        sight = in_sight(cost > 1.0 + 1e-12, source)
+        cells = np.flatnonzero(sight)
+        seeds = (cells, np.hypot(gx - bx, gy - by).ravel()[cells])
+    values = solve_eikonal(cost, source, resolution, seeds)
     if not np.all(np.isfinite(values)):
         raise ValueError(f"harbour {harbour_name!r}: some grid cells are unreachable from the berth")
     return GeodesicField(float(xs[0]), float(ys[0]), float(resolution), values.astype(np.float32),

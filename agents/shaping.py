@@ -83,16 +83,31 @@ class ShapingParams:
     geodesic_margin: float = 25.0  # m, clearance below which the path cost rises
     geodesic_penalty: float = 2.0  # extra path cost per metre at zero clearance
     geodesic_free_radius: float = 0.0  # m from the berth within which the penalty is off (fading to 2x)
+    # Obstacle kinds (comma-separated, envs.harbour.OBSTACLE_KINDS) whose clearance raises G's
+    # cost; "" = every obstacle. "pier": G is the straight line except round the pier tips.
+    geodesic_margin_kinds: str = ""
+    # 1: G is exactly the straight-line distance wherever the berth is in sight over cost-1
+    # water (agents.geodesic, line_of_sight); 0: the grid's path length everywhere.
+    geodesic_line_of_sight: float = 0.0
     scale: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if f.name == "geodesic_margin_kinds":
+                if not isinstance(value, str):
+                    raise ValueError(f"shaping geodesic_margin_kinds must be a string such as 'pier', got {value!r}")
+                from .geodesic import parse_margin_kinds
+
+                parse_margin_kinds(value)
+                continue
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"shaping {f.name} must be a finite number, got {value!r}")
         for name in ("length", "near_length", "obstacle_length", "linger_length"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"shaping {name} must be > 0 m, got {getattr(self, name)!r}")
+        if self.geodesic_line_of_sight not in (0, 1):
+            raise ValueError(f"shaping geodesic_line_of_sight must be 0 or 1, got {self.geodesic_line_of_sight!r}")
         if self.k_linger < 0:
             raise ValueError(f"shaping k_linger must be >= 0 (a cost per step), got {self.k_linger!r}")
 
@@ -105,11 +120,13 @@ class ShapingParams:
         """The geodesic field this shaping reads (None when ``k_geodesic`` is 0)."""
         if not self.k_geodesic:
             return None
-        from .geodesic import geodesic_field
+        from .geodesic import geodesic_field, parse_margin_kinds
 
         return geodesic_field(harbour_name, int(berth_index), float(self.geodesic_resolution),
                               float(self.geodesic_margin), float(self.geodesic_penalty),
-                              free_radius=float(self.geodesic_free_radius))
+                              free_radius=float(self.geodesic_free_radius),
+                              margin_kinds=parse_margin_kinds(self.geodesic_margin_kinds),
+                              line_of_sight=bool(self.geodesic_line_of_sight))
 
 
 def target_distance(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 import envs  # noqa: F401  (registers the ids)
-from agents.geodesic import (cell_cost, geodesic_distance, geodesic_field, interpolate, solve_eikonal,
-                             world_position)
+from agents.geodesic import (cell_cost, geodesic_distance, geodesic_field, in_sight, interpolate,
+                             solve_eikonal, world_position)
 
 
 @pytest.fixture(scope="module")
@@ -143,3 +143,88 @@ def test_geodesic_shaping_term_and_errors(field):
         geodesic_field("trondheim", 0, resolution=0.0)
     with pytest.raises(ValueError, match="margin must be"):
         geodesic_field("trondheim", 0, margin=-1.0)
+
+
+def _segment_clear(blocked: np.ndarray, a, b, samples: int = 400) -> bool:
+    """Brute force: no blocked cell within 0.5 cell of any sample on the segment a-b."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    pts = np.asarray(a, float) + t * (np.asarray(b, float) - np.asarray(a, float))
+    bi, bj = np.nonzero(blocked)
+    d = np.hypot(pts[:, None, 0] - bi[None], pts[:, None, 1] - bj[None])
+    return bool(d.min() > 0.5) if bi.size else True
+
+
+def test_in_sight_agrees_with_brute_force_segments():
+    """Away from the edges of sight (the segment clears every blocked cell by > 1.5 cells, or
+    passes through one by as much), ray casting agrees with testing each segment."""
+    rng = np.random.default_rng(0)
+    blocked = np.zeros((41, 41), dtype=bool)
+    for _ in range(6):
+        i, j = rng.integers(3, 38, size=2)
+        if max(abs(i - 20), abs(j - 20)) > 4:
+            blocked[i - 2:i + 2, j - 2:j + 2] = True
+    sight = in_sight(blocked, (20, 20))
+    bi, bj = np.nonzero(blocked)
+    checked = 0
+    for i in range(41):
+        for j in range(41):
+            if blocked[i, j]:
+                assert not sight[i, j]
+                continue
+            t = np.linspace(0.0, 1.0, 200)[:, None]
+            pts = np.array([20.0, 20.0]) + t * (np.array([i, j], float) - 20.0)
+            clearance = np.hypot(pts[:, None, 0] - bi[None], pts[:, None, 1] - bj[None]).min()
+            if clearance > 1.5:
+                assert sight[i, j], (i, j)
+                checked += 1
+            elif clearance < 0.01:  # the segment runs through a blocked cell's centre
+                assert not sight[i, j], (i, j)
+                checked += 1
+    assert checked > 1000
+    assert _segment_clear(blocked, (20, 20), (20, 21))
+
+
+def test_seeded_eikonal_is_the_minimum_over_seeds():
+    """Seeds start cells at given values: the result is min over seeds of value + path length,
+    checked against one single-source solve per seed."""
+    rng = np.random.default_rng(1)
+    cost = 1.0 + rng.random((25, 30))
+    cells = np.array([3 * 30 + 4, 20 * 30 + 25, 12 * 30 + 2])
+    values = np.array([5.0, 1.0, 12.0])
+    got = solve_eikonal(cost, (0, 0), 1.0, (cells, values))
+    singles = [solve_eikonal(cost, divmod(int(c), 30), 1.0) + v for c, v in zip(cells, values)]
+    expected = np.minimum.reduce(singles + [solve_eikonal(cost, (0, 0), 1.0)])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
+
+
+def test_pier_margin_with_line_of_sight_is_the_straight_line_except_behind_the_piers():
+    """margin_kinds=("pier",), line_of_sight: where the berth is in sight G = |p - p_berth|
+    (beside the quay too, where the all-obstacle margin bends G), and from the slips
+    behind the piers G goes round the pier tips: at least the path through the tip's corners."""
+    f = geodesic_field("trondheim", 0, 2.0, 30.0, 2.0, margin_kinds=("pier",), line_of_sight=True)
+    sight = np.array([[0.0, 6.0], [100.0, 5.0], [-150.0, 10.0], [150.0, 60.0], [0.0, 300.0], [-120.0, 250.0]])
+    # up to bilinear interpolation of r on the 2 m grid, h²/(8r) ≤ 0.09 m here (the stencil's
+    # error would be up to 2.75 %, 8 m at 300 m)
+    np.testing.assert_allclose(f(sight), np.hypot(sight[:, 0], sight[:, 1]), rtol=0, atol=0.1)
+    bent = geodesic_field("trondheim", 0, 2.0, 30.0, 2.0)
+    assert np.all(bent(sight[:3]) > 1.05 * np.hypot(sight[:3, 0], sight[:3, 1]))
+    # East slip (Pir 2 spans x 180-240 m to y 124.5 m) and west slip (Pir 1: x -290 to -230 m).
+    east, west = np.array([300.0, 50.0]), np.array([-350.0, 50.0])
+    via_east = np.hypot(*(east - [240.0, 124.5])) + 60.0 + np.hypot(180.0, 124.5)
+    via_west = np.hypot(*(west - [-290.0, 114.5])) + 60.0 + np.hypot(230.0, 114.5)
+    g = f(np.stack([east, west]))
+    assert g[0] >= via_east and g[1] >= via_west
+    assert g[0] < 1.2 * via_east and g[1] < 1.2 * via_west  # round the tip, not a wide detour
+    # Continuous across the edge of sight: a walk out of the east slip, 0.5 m a step.
+    walk = np.stack([np.full(400, 300.0), np.linspace(50.0, 250.0, 400)], axis=1)
+    assert np.abs(np.diff(f(walk))).max() < 1.5
+    with pytest.raises(ValueError, match="unknown; allowed"):
+        geodesic_field("trondheim", 0, margin_kinds=("jetty",))
+    from agents.shaping import ShapingParams
+
+    p = ShapingParams(k_geodesic=0.2, geodesic_margin=30.0, geodesic_margin_kinds="pier", geodesic_line_of_sight=1)
+    np.testing.assert_array_equal(p.field("trondheim", 0).values, f.values)  # the shaping reads this field
+    with pytest.raises(ValueError, match="unknown; allowed"):
+        ShapingParams(geodesic_margin_kinds="pier,jetty")
+    with pytest.raises(ValueError, match="line_of_sight must be 0 or 1"):
+        ShapingParams(geodesic_line_of_sight=0.5)

@@ -151,3 +151,18 @@ def test_warm_start_from_a_policy_file(quick_run, tmp_path):
     cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "collector.total_frames=2048"])
     with pytest.raises(ValueError, match="not fewer than collector.total_frames"):
         train.load_init_policy(cfg)
+
+
+def test_quick_training_with_state_dependent_std(tmp_path):
+    """loss.state_std=true trains end to end: the σ layer starts flat (zero weights) and PPO's
+    updates make it state dependent; the policy file is still the mean MLP of the checkpoint."""
+    run = tmp_path / "sstd"
+    assert train.main(["--quick", "--out", str(run), *QUICK, "loss.state_std=true"]) == 0
+    ck = ckpt_lib.load_checkpoint(*ckpt_lib.latest_checkpoint(run))
+    w = ck["loss_state"]["actor_network.module.0.module.log_std_layer.weight"]
+    assert w.shape == (5, quick_config().loss.hidden) and w.abs().max() > 0
+    assert not any(k.endswith("module.log_std") for k in ck["loss_state"])
+    stds = [float(r["action_std"]) for r in _rows(run)]
+    assert all(0 < s < 1 for s in stds) and len(set(stds)) > 1
+    policy = load_policy(run / "policy.pt")
+    assert torch.equal(ck["loss_state"]["actor_network.module.0.module.mlp.0.weight"], policy.module.mlp[0].weight)

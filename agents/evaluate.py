@@ -133,8 +133,27 @@ def region_table(starts: np.ndarray, outcomes, final_obs, harbour="trondheim") -
                      **{o: float(np.mean(outcomes[m] == o)) for o in OUTCOMES}})
     f = np.asarray(final_obs, dtype=np.float64)
     near = (outcomes == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
-    rows.append({"region": "timeouts ending < 30 m from the berth", "starts": int(near.sum())})
+    row = {"region": "timeouts ending < 30 m from the berth", "starts": int(near.sum())}
+    if near.any():  # where the closed loop comes to rest (berth in the body frame, paper eq. 2)
+        g = f[near]
+        row["median_rest"] = {"x_tilde_m": float(np.median(g[:, 0])), "y_tilde_m": float(np.median(g[:, 1])),
+                              "abs_psi_tilde_deg": float(np.degrees(np.median(np.abs(g[:, 2])))),
+                              "speed_m_s": float(np.median(np.hypot(g[:, 3], g[:, 4])))}
+    rows.append(row)
     return rows
+
+
+def resting_actions(policy: Callable[[np.ndarray], np.ndarray], outcomes, final_obs) -> dict | None:
+    """Median |action| per output at the last observation of the timeouts that end within 30 m
+    of the berth: near 0 means the deterministic policy has no command there (it hovers)."""
+    f = np.asarray(final_obs, dtype=np.float32)
+    near = (np.asarray(outcomes) == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
+    if not near.any():
+        return None
+    from envs.vessel import OUTPUT_NAMES
+
+    a = np.abs(np.asarray(policy(f[near])))
+    return {name: float(v) for name, v in zip(OUTPUT_NAMES, np.median(a, axis=0))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,6 +189,12 @@ def main(argv: list[str] | None = None) -> int:
         for row in region_table(starts, res["outcomes"], res["final_observations"], harbour):
             rates = " ".join(f"{o} {row[o]:.3f}" for o in OUTCOMES if o in row)
             print(f"{row['region']:40s} n={row['starts']:5d} {rates}")
+            if "median_rest" in row:
+                rest = row["median_rest"]
+                acts = resting_actions(policy, res["outcomes"], res["final_observations"])
+                print(f"{'  median rest (berth in body frame)':40s} x~ {rest['x_tilde_m']:.1f} m, y~ {rest['y_tilde_m']:.1f} m, "
+                      f"|psi~| {rest['abs_psi_tilde_deg']:.1f} deg, U {rest['speed_m_s']:.2f} m/s")
+                print(f"{'  median |action| there':40s} " + ", ".join(f"{k} {v:.2f}" for k, v in acts.items()))
     if args.out:
         write_json(args.out, {**provenance(), "policy": args.policy, "policy_frames": policy.info.get("frames"),
                               "env_id": env_id, "seed": args.seed, "starts_rule": "start k = reset(seed=seed+k)",

@@ -316,7 +316,20 @@ def test_start_regions_and_region_table():
     assert rows["open water"] == {"region": "open water", "starts": 3, "docked": 2 / 3, "crashed": 0.0,
                                   "timeout": 1 / 3}
     assert rows["slip pir2"]["starts"] == 2 and rows["slip pir2"]["crashed"] == 0.5
-    assert rows["timeouts ending < 30 m from the berth"]["starts"] == 1
+    near = rows["timeouts ending < 30 m from the berth"]
+    assert near["starts"] == 1
+    assert near["median_rest"] == {"x_tilde_m": 3.0, "y_tilde_m": 4.0, "abs_psi_tilde_deg": 0.0, "speed_m_s": 0.0}
+    from agents.evaluate import resting_actions
+
+    seen = []
+
+    def policy(obs):
+        seen.append(obs.copy())
+        return np.tile([0.5, -0.25, 0.0, 1.0, -1.0], (len(obs), 1))
+    acts = resting_actions(policy, outcomes, final)
+    assert len(seen[0]) == 1 and seen[0][0, 0] == 3.0  # asked only at the near timeout's last observation
+    assert acts == {"f1": 0.5, "f2": 0.25, "f3": 0.0, "alpha1": 1.0, "alpha2": 1.0}
+    assert resting_actions(policy, ["docked"] * 6, final) is None
 
 
 def test_config_file_then_overrides(tmp_path):

@@ -145,15 +145,6 @@ def test_geodesic_shaping_term_and_errors(field):
         geodesic_field("trondheim", 0, margin=-1.0)
 
 
-def _segment_clear(blocked: np.ndarray, a, b, samples: int = 400) -> bool:
-    """Brute force: no blocked cell within 0.5 cell of any sample on the segment a-b."""
-    t = np.linspace(0.0, 1.0, samples)[:, None]
-    pts = np.asarray(a, float) + t * (np.asarray(b, float) - np.asarray(a, float))
-    bi, bj = np.nonzero(blocked)
-    d = np.hypot(pts[:, None, 0] - bi[None], pts[:, None, 1] - bj[None])
-    return bool(d.min() > 0.5) if bi.size else True
-
-
 def test_in_sight_agrees_with_brute_force_segments():
     """Away from the edges of sight (the segment clears every blocked cell by > 1.5 cells, or
     passes through one by as much), ray casting agrees with testing each segment."""
@@ -181,7 +172,6 @@ def test_in_sight_agrees_with_brute_force_segments():
                 assert not sight[i, j], (i, j)
                 checked += 1
     assert checked > 1000
-    assert _segment_clear(blocked, (20, 20), (20, 21))
 
 
 def test_seeded_eikonal_is_the_minimum_over_seeds():

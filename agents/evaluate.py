@@ -122,6 +122,12 @@ def start_regions(starts: np.ndarray, harbour="trondheim", depth: float = 200.0,
     return out
 
 
+def near_timeouts(outcomes, final_obs) -> np.ndarray:
+    """Mask of the timeouts whose last observation lies within 30 m of the berth."""
+    f = np.asarray(final_obs, dtype=np.float64)
+    return (np.asarray(outcomes) == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
+
+
 def region_table(starts: np.ndarray, outcomes, final_obs, harbour="trondheim") -> list[dict]:
     """Outcome rates by start region, plus the timeouts that end within 30 m of the berth."""
     regions = start_regions(starts, harbour)
@@ -132,7 +138,7 @@ def region_table(starts: np.ndarray, outcomes, final_obs, harbour="trondheim") -
         rows.append({"region": r, "starts": int(m.sum()),
                      **{o: float(np.mean(outcomes[m] == o)) for o in OUTCOMES}})
     f = np.asarray(final_obs, dtype=np.float64)
-    near = (outcomes == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
+    near = near_timeouts(outcomes, f)
     row = {"region": "timeouts ending < 30 m from the berth", "starts": int(near.sum())}
     if near.any():  # where the closed loop comes to rest (berth in the body frame, paper eq. 2)
         g = f[near]
@@ -147,7 +153,7 @@ def resting_actions(policy: Callable[[np.ndarray], np.ndarray], outcomes, final_
     """Median |action| per output at the last observation of the timeouts that end within 30 m
     of the berth: near 0 means the deterministic policy has no command there (it hovers)."""
     f = np.asarray(final_obs, dtype=np.float32)
-    near = (np.asarray(outcomes) == "timeout") & (np.hypot(f[:, 0], f[:, 1]) < 30.0)
+    near = near_timeouts(outcomes, f)
     if not near.any():
         return None
     from envs.vessel import OUTPUT_NAMES

@@ -57,8 +57,8 @@ class GaussianHead(nn.Module):
     """μ = MLP(obs); σ = exp(log_std), a learned vector (state independent) or, with
     ``state_std``, a linear layer on the MLP's last hidden layer (400 → 5).
 
-    Why a state-dependent σ: the berth lies 2 m of clearance from the quay, and one σ for
-    the whole harbour is either enough noise to explore 400 m of water or little enough not
+    Why a state-dependent σ: the berth point lies 12 m off the quay face (about 7 m of hull
+    clearance), and one σ for the whole harbour is either enough noise to explore 400 m of water or little enough not
     to bump the quay at the berth. A crash costs -50, so with one σ the stochastic policy
     learned to keep off the quay and the deterministic one rested 3-16 m out (session 4).
     With ``state_std`` the policy can be quiet beside the quay and noisy in open water. The

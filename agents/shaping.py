@@ -34,7 +34,7 @@ p is recovered from x̃, ỹ, ψ̃ and the berth pose). Used instead of the stra
 (env ``c_progress`` and ``k_dist`` set to 0), it pays for every metre of the detour out of
 the slips behind Pir 1 and Pir 2, where the straight line runs through the pier.
 
-The linger cost is the one term that is *not* potential-based, on purpose: a cost per step
+The linger cost is *not* potential-based, on purpose: a cost per step
 
     r' -= k_linger · min(d_t', ℓ_linger) / ℓ_linger        (d_t' after the step)
 
@@ -44,6 +44,16 @@ the 1500 steps, 1 in 10 docked after step 1230, and 11 of 300 starts timed out w
 of the berth, 3-12 m off it): a potential pays the same for a slow arrival as for a quick
 one, so nothing but the discount asked for speed. This term changes which policies are
 optimal (towards docking sooner), never what counts as docked.
+
+The closing cost is the second term that is not potential-based: a cost per step
+
+    r' -= k_closing · max(0, w' - d_o' / T_close),   w = u cos ψ̃_o + v sin ψ̃_o
+
+on the speed w towards the nearest obstacle point above what would reach it in T_close
+seconds (10 s: 2 m/s at 20 m, 0.7 m/s at the berth's 7.2 m). Why: the GAE λ 0.98 policies
+(run s5-i-seed42) crashed 19 of 100 starts, most onto Pir 1's tip at 3-4 m/s, where the
+potential's soft wall takes back at most k_obstacle whatever the speed, while a hull at
+3 m/s needs tens of metres to stop or turn. The cost asks for braking, never for distance.
 
 Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
 is already aligned and slow they pull *away* from the berth by up to
@@ -79,6 +89,8 @@ class ShapingParams:
     k_geodesic: float = 0.0  # 1/m of cost-weighted path length G (agents.geodesic)
     k_linger: float = 0.0  # cost per step at or beyond linger_length (not potential-based)
     linger_length: float = 15.0  # m
+    k_closing: float = 0.0  # cost per step per m/s of closing speed above d_o / closing_time (not potential-based)
+    closing_time: float = 10.0  # s, time to reach the nearest obstacle at which the closing speed starts to cost
     geodesic_resolution: float = 2.0  # m, grid of G
     geodesic_margin: float = 25.0  # m, clearance below which the path cost rises
     geodesic_penalty: float = 2.0  # extra path cost per metre at zero clearance
@@ -103,18 +115,20 @@ class ShapingParams:
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"shaping {f.name} must be a finite number, got {value!r}")
-        for name in ("length", "near_length", "obstacle_length", "linger_length"):
+        for name in ("length", "near_length", "obstacle_length", "linger_length", "closing_time"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"shaping {name} must be > 0 m, got {getattr(self, name)!r}")
         if self.geodesic_line_of_sight not in (0, 1):
             raise ValueError(f"shaping geodesic_line_of_sight must be 0 or 1, got {self.geodesic_line_of_sight!r}")
         if self.k_linger < 0:
             raise ValueError(f"shaping k_linger must be >= 0 (a cost per step), got {self.k_linger!r}")
+        if self.k_closing < 0:
+            raise ValueError(f"shaping k_closing must be >= 0 (a cost per step per m/s), got {self.k_closing!r}")
 
     @property
     def active(self) -> bool:
         return any(v != 0.0 for v in (self.k_dist, self.k_heading, self.k_speed, self.k_near, self.k_obstacle,
-                                      self.k_geodesic, self.k_linger))
+                                      self.k_geodesic, self.k_linger, self.k_closing))
 
     def field(self, harbour_name: str, berth_index: int):
         """The geodesic field this shaping reads (None when ``k_geodesic`` is 0)."""
@@ -141,6 +155,23 @@ def linger_cost(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
     return (p.k_linger * d.clamp(max=p.linger_length) / p.linger_length).unsqueeze(-1)
 
 
+def closing_speed(obs: torch.Tensor) -> torch.Tensor:
+    """w (m/s): the CG's speed towards the nearest obstacle point, (…, 9) → (…).
+
+    ψ̃_o is that point's bearing from the CG relative to the heading, so its unit vector in
+    the body frame is (cos ψ̃_o, sin ψ̃_o), and w = u cos ψ̃_o + v sin ψ̃_o (Fossen ch. 2:
+    ν = (u, v) is the body-frame velocity, rotated into the world by R(ψ)).
+    """
+    u, v, bearing = obs[..., 3], obs[..., 4], obs[..., 8]
+    return u * torch.cos(bearing) + v * torch.sin(bearing)
+
+
+def closing_cost(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
+    """k_closing · max(0, w - d_o / T) for raw observations (…, 9) → (…, 1) (≥ 0)."""
+    allowed = obs[..., 7].clamp(min=0.0) / p.closing_time
+    return (p.k_closing * (closing_speed(obs) - allowed).clamp(min=0.0)).unsqueeze(-1)
+
+
 def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
     """Φ(s) for raw observations (…, 9) → (…, 1); ``field`` is ``p.field(...)`` when k_geodesic ≠ 0."""
     psi, u, v = obs[..., 2], obs[..., 3], obs[..., 4]
@@ -161,7 +192,7 @@ def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
 
 
 class DockingShaping(Transform):
-    """Adds ``scale · (Φ(s') - Φ(s) - linger(s'))`` to ``reward``; carries Φ(s) as ``shaping_potential``.
+    """Adds ``scale · (Φ(s') - Φ(s) - linger(s') - closing(s'))`` to ``reward``; carries Φ(s) as ``shaping_potential``.
 
     Must come before ``ObservationNorm`` in the transform stack (it reads raw observations).
     """
@@ -182,6 +213,8 @@ class DockingShaping(Transform):
         extra = phi_next - phi
         if self.params.k_linger:
             extra = extra - linger_cost(next_tensordict.get("observation"), self.params)
+        if self.params.k_closing:
+            extra = extra - closing_cost(next_tensordict.get("observation"), self.params)
         next_tensordict.set("reward", reward + self.params.scale * extra.to(reward.dtype))
         next_tensordict.set("shaping_potential", phi_next)
         return next_tensordict

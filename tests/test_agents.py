@@ -243,6 +243,46 @@ def test_linger_cost_is_a_per_step_cost_on_the_distance_after_each_step(env):
         ShapingParams(k_near=float("nan"))
 
 
+def test_closing_cost_uses_the_world_velocity_towards_mujocos_nearest_obstacle_point(env):
+    """w from (u, v, ψ̃_o) equals R(ψ)ν · (p_o - p)/|p_o - p| with p_o from mj_geomDistance; the
+    shaped reward is the potential's change minus k·max(0, w - d_o/T) after each step."""
+    from agents.shaping import DockingShaping, ShapingParams, closing_cost, closing_speed, potential
+    from envs.docking import AsvDockingEnv
+
+    single = AsvDockingEnv()
+    rng = np.random.default_rng(3)
+    single.reset(seed=3)
+    for start in single.episodes.starts[:12]:
+        start = np.array(start, dtype=float)
+        start[3:5] = rng.uniform(-3.0, 3.0, 2)  # u, v (m/s) in the body frame
+        obs, _ = single.reset(options={"start": start})
+        x, y, psi, u, v = start[:5]
+        _, point = single.sim.nearest_obstacle_python([0])
+        to_point = point[0] - np.array([x, y])
+        velocity = np.array([math.cos(psi) * u - math.sin(psi) * v, math.sin(psi) * u + math.cos(psi) * v])
+        expected = velocity @ to_point / np.linalg.norm(to_point)
+        assert closing_speed(torch.from_numpy(obs).double()).item() == pytest.approx(expected, abs=1e-4)
+    single.close()
+
+    p = ShapingParams(k_dist=0.1, k_closing=0.2, closing_time=500.0)  # long: the 4 steps pay some cost
+    raw, shaped = _raw_and_shaped_rollouts(env, DockingShaping(p), seed=9)
+    nxt = shaped["next", "observation"].double()
+    w = (nxt[..., 3] * torch.cos(nxt[..., 8]) + nxt[..., 4] * torch.sin(nxt[..., 8]))
+    cost = (0.2 * (w - nxt[..., 7].clamp(min=0) / 500.0).clamp(min=0)).sum(1)
+    assert (cost > 1e-3).any()
+    extra = (shaped["next", "reward"] - raw["next", "reward"]).sum(1).squeeze(-1).double()
+    phi = (potential(shaped["next", "observation"][:, -1], p) - potential(shaped["observation"][:, 0], p)).squeeze(-1)
+    torch.testing.assert_close(extra, phi.double() - cost, rtol=1e-4, atol=1e-4)
+    p = dataclasses.replace(p, closing_time=5.0)
+    at = lambda w, d_o: closing_cost(torch.tensor([[0, 0, 0, w, 0, 0, 0, d_o, 0.0]]), p).item()  # noqa: E731
+    assert at(3.0, 10.0) == pytest.approx(0.2) and at(1.9, 10.0) == 0.0 and at(-3.0, 1.0) == 0.0
+    assert ShapingParams(k_closing=0.1).active
+    with pytest.raises(ValueError, match="k_closing must be >= 0"):
+        ShapingParams(k_closing=-0.1)
+    with pytest.raises(ValueError, match="closing_time must be > 0"):
+        ShapingParams(k_closing=0.1, closing_time=0.0)
+
+
 def test_near_field_potential_term():
     """k_near adds -k_near·ℓ·(1 - exp(-d/ℓ)): slope k_near at the berth, the same total for far points."""
     from agents.shaping import ShapingParams, potential

@@ -80,6 +80,22 @@ def test_resume_from_periodic_checkpoint_is_exact(quick_run, tmp_path):
         assert x["loss_critic"] == y["loss_critic"] and x["eval_return"] == y["eval_return"]
 
 
+def test_evaluation_frequency_does_not_change_training(quick_run, tmp_path):
+    """Evaluating every batch instead of every second one leaves the trained weights bit-identical:
+    the evaluation env and its starts draw from no generator that training uses (so a rerun with
+    denser evaluations gives the same run with more policy snapshots to select from)."""
+    run = tmp_path / "dense"
+    assert train.main(["--quick", "--out", str(run), *QUICK, "logging.eval_every_frames=512"]) == 0
+    a = _weights(quick_run / "checkpoints" / "ckpt_000000002048.pt")
+    b = _weights(run / "checkpoints" / "ckpt_000000002048.pt")
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ra, rb = _rows(quick_run), _rows(run)
+    assert [r["eval_success"] != "" for r in rb] == [True] * 4
+    assert [r["loss_critic"] for r in ra] == [r["loss_critic"] for r in rb]
+    assert len(list((run / "policies").glob("policy_*.pt"))) == 4
+
+
 def test_resume_after_sigterm_loses_and_repeats_nothing(tmp_path, monkeypatch):
     """SIGTERM after the first batch: emergency checkpoint at 512 frames; resume completes the run.
 

@@ -115,9 +115,10 @@ class ShapingParams:
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"shaping {f.name} must be a finite number, got {value!r}")
-        for name in ("length", "near_length", "obstacle_length", "linger_length", "closing_time"):
+        for name, unit in (("length", "m"), ("near_length", "m"), ("obstacle_length", "m"),
+                           ("linger_length", "m"), ("closing_time", "s")):
             if getattr(self, name) <= 0:
-                raise ValueError(f"shaping {name} must be > 0 m, got {getattr(self, name)!r}")
+                raise ValueError(f"shaping {name} must be > 0 {unit}, got {getattr(self, name)!r}")
         if self.geodesic_line_of_sight not in (0, 1):
             raise ValueError(f"shaping geodesic_line_of_sight must be 0 or 1, got {self.geodesic_line_of_sight!r}")
         if self.k_linger < 0:

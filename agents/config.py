@@ -55,6 +55,14 @@ class EnvConfig:
     # symlog(z) = sign(z)·log(1 + |z|) of the normalised observation z before actor and critic
     # (agents.models): z reaches ~13 for x̃ at 400 m and ~60 for d_o at the sensor range.
     obs_symlog: bool = False
+    # Fixed ObservationNorm locations by feature name (the rest stay the rollout means), e.g.
+    # {"x_tilde": 0, "y_tilde": 0, "psi_tilde": 0, "d_o": 0}: with obs_symlog, symlog's linear,
+    # finest-resolved range is then at the berth (x̃ = ỹ = ψ̃ = 0) and at the quay (d_o = 0),
+    # not at the rollout mean (x̃ ≈ -17 m, d_o ≈ 117 m in s3-n). Why: the deterministic policy's
+    # rest pose near the berth moved by metres with tiny weight updates (every start converges
+    # to it, so evaluations swung 0.8 → 0.0 → 0.8); a policy whose inputs resolve the last
+    # metres finely can hold that pose with a high feedback gain.
+    obs_loc_fixed: dict = field(default_factory=dict)
     # "env": the actor's tanh output is the env action; "thrust_linear": it spans f1, f2's
     # [-70, 100] kN linearly (agents.models.thrust_linear), so zero-mean exploration noise is
     # zero-mean in thrust and tanh(μ) is the controller that was trained (the env's piecewise
@@ -257,6 +265,15 @@ class TrainConfig:
         need(c.env.action_map in ("env", "thrust_linear"), "env.action_map", "env, thrust_linear")
         need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
+        from envs.episodes import OBS_NAMES
+        for group in ("obs_scale_max", "obs_loc_fixed"):
+            values = getattr(c.env, group)
+            need(isinstance(values, dict), f"env.{group}", f"a dict of feature name -> number, names in {list(OBS_NAMES)}")
+            for name, value in values.items():
+                need(name in OBS_NAMES, f"env.{group}", f"feature names in {list(OBS_NAMES)} (got {name!r})")
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                need(ok and (group == "obs_loc_fixed" or value > 0), f"env.{group}",
+                     f"{name!r}: a finite number" + ("" if group == "obs_loc_fixed" else " > 0"))
         need(c.env.curriculum_frames >= 0, "env.curriculum_frames", ">= 0")
         need(c.env.curriculum_start_distance > 0, "env.curriculum_start_distance", "> 0 m")
         need(0 <= c.env.near_start_fraction <= 1, "env.near_start_fraction", "[0, 1]")

@@ -232,6 +232,8 @@ class Trainer:
                         raise ValueError(f"env.obs_scale_max: unknown feature {name!r}; allowed: {list(OBS_NAMES)}")
                     i = OBS_NAMES.index(name)
                     self.obs_norm.scale[i] = min(float(self.obs_norm.scale[i]), float(cap))
+                for name, loc in cfg.env.obs_loc_fixed.items():
+                    self.obs_norm.loc[OBS_NAMES.index(name)] = float(loc)
         else:
             self.obs_norm.loc = resume_payload["obs_loc"].clone()
             self.obs_norm.scale = resume_payload["obs_scale"].clone()

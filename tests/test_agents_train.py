@@ -182,3 +182,32 @@ def test_quick_training_with_state_dependent_std(tmp_path):
     assert all(0 < s < 1 for s in stds) and len(set(stds)) > 1
     policy = load_policy(run / "policy.pt")
     assert torch.equal(ck["loss_state"]["actor_network.module.0.module.mlp.0.weight"], policy.module.mlp[0].weight)
+
+
+def test_fixed_observation_locations_reach_the_policy_file(tmp_path):
+    """env.obs_loc_fixed pins ObservationNorm's loc for the named features (the others stay
+    rollout means), obs_scale_max caps their scale, and the shipped policy applies exactly
+    tanh(mlp(symlog((o - loc) / scale)))."""
+    run = tmp_path / "locfixed"
+    over = [*QUICK, "collector.total_frames=1024", "env.obs_symlog=true",
+            'env.obs_loc_fixed={"x_tilde": 0.0, "y_tilde": 0.0, "d_o": 1.5}',
+            'env.obs_scale_max={"x_tilde": 5.0, "y_tilde": 5.0, "d_o": 5.0}']
+    assert train.main(["--quick", "--out", str(run), *over]) == 0
+    policy = load_policy(run / "policy.pt")
+    loc, scale = policy.module.loc, policy.module.scale
+    assert loc[0] == 0.0 and loc[1] == 0.0 and loc[7] == 1.5
+    assert loc[2] != 0.0 and loc[3] != 0.0  # ψ̃ and u: the random rollout's means, not pinned
+    assert scale[0] == 5.0 and scale[1] == 5.0 and scale[7] == 5.0
+    obs = torch.tensor([[1.0, -2.0, 0.1, 0.3, 0.0, 0.0, 0.0, 7.2, 0.5], [300.0, 50.0, -2.0, 2.0, 0.1, 0.01, 0.0, 80.0, -1.0]])
+    z = (obs - loc) / scale
+    expected = policy.module.mlp(torch.sign(z) * torch.log1p(z.abs())).tanh()
+    assert torch.allclose(torch.from_numpy(policy(obs.numpy())), expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad, match", [('env.obs_loc_fixed={"x": 0}', "feature names"),
+                                        ('env.obs_loc_fixed={"x_tilde": "zero"}', "a finite number"),
+                                        ('env.obs_scale_max={"d_o": 0}', "> 0"),
+                                        ("env.obs_loc_fixed=[0, 0]", "must be an object")])
+def test_bad_observation_normalisation_overrides_are_rejected(bad, match):
+    with pytest.raises(ValueError, match=match):
+        quick_config().override([bad]).validate()

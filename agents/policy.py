@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .inference import ExactForward
 from .models import ACT_DIM, OBS_DIM, DeterministicPolicy, build_mlp
 
 POLICY_FORMAT = "dockbench-policy/1"
@@ -59,14 +60,19 @@ class Policy:
     """The deterministic policy ``tanh(μ)`` with normalisation baked in.
 
     ``policy(obs)``: NumPy (9,) or (B, 9) raw observations → float32 (5,) or (B, 5)
-    actions in [-1, 1]. ``policy.module``: the same as a torch ``nn.Module``
-    (torch (…, 9) → (…, 5), differentiable, for gradient explainers).
-    ``policy.info``: provenance (env id/version, config, frames, git revision).
+    actions in [-1, 1], computed by ``agents.inference.ExactForward``: each row's bits
+    depend only on the row, never on the batch it came in, the worker count or the
+    x86-64 CPU, so evaluations, distillation labels and the monitor are reproducible
+    episode for episode. ``policy.module``: the same function as a torch ``nn.Module``
+    (torch (…, 9) → (…, 5), differentiable, for gradient explainers; equal to ``policy``
+    to float32 rounding, not bit for bit). ``policy.info``: provenance (env id/version,
+    config, frames, git revision).
     """
 
     def __init__(self, module: DeterministicPolicy, info: dict):
         self.module = module.eval()
         self.info = info
+        self.exact = ExactForward(self.module)
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
@@ -74,8 +80,7 @@ class Policy:
             raise ValueError(f"obs must have shape (9,) or (B, 9), got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("obs must be finite")
-        with torch.no_grad():
-            return self.module(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+        return self.exact(x[None])[0] if x.ndim == 1 else self.exact(x)
 
     def __repr__(self) -> str:
         return (f"Policy(env_id={self.info.get('env_id')!r}, frames={self.info.get('frames')}, "

@@ -132,6 +132,10 @@ def _check_out(a, b: int, who: str) -> np.ndarray:
     return a
 
 
+_DIGEST_ARRAYS = ("starts", "offsets", "outcome", "returns", "obs", "pose", "actions", "beside", "reward",
+                  "final_obs", "final_pose")
+
+
 @dataclasses.dataclass
 class Rollouts:
     """Every episode of one evaluation run (layout in the module docstring)."""
@@ -170,6 +174,29 @@ class Rollouts:
         from envs.task import OUTCOME_NAMES
 
         return np.array([OUTCOME_NAMES[c] for c in self.outcome])
+
+    def digest(self) -> str:
+        """SHA-256 of every episode's arrays (starts, outcomes, steps, observations, poses,
+        actions, the controller beside, rewards, returns, final observations and poses).
+
+        Two runs with the same digest are the same episodes to the last bit: recorded beside
+        a result with the CPU it ran on, it shows whether a run on another machine matches."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for k in _DIGEST_ARRAYS:
+            a = getattr(self, k)
+            if a is None:
+                continue
+            a = np.ascontiguousarray(a)
+            h.update(f"{k}:{a.dtype.str}:{a.shape};".encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+    def outcome_string(self) -> str:
+        """One letter per episode in start order: D docked, C crashed, T timeout."""
+        letters = {1: "D", 2: "C", 3: "T"}
+        return "".join(letters.get(int(c), "?") for c in self.outcome)
 
     def rows(self, episode: int) -> slice:
         return slice(int(self.offsets[episode]), int(self.offsets[episode + 1]))
@@ -233,10 +260,11 @@ def run(env_id: str, starts, drive: Controller, beside: Controller | None = None
     splits the starts into contiguous parts run in that many processes (this one and
     ``workers - 1`` spawned ones, kept for later calls; controllers must pickle; a script
     that uses them needs the ``if __name__ == "__main__":`` guard of spawned processes).
-    The result is the same as with one worker, episode for episode, for controllers whose
-    rows do not depend on the batch (trees, the scripted baseline); a torch policy's float32
-    matmul may round a row differently at another batch size, so its episodes are
-    bit-reproducible for a given (batch, workers) and equal to rounding otherwise.
+    The result is the same, episode for episode and bit for bit, whatever ``batch`` and
+    ``workers`` are, for controllers whose rows do not depend on the batch: trees, the
+    scripted baseline and policy files (``agents.load_policy`` computes each row with a fixed
+    order of operations, ``agents.inference``). A controller that batches through BLAS
+    (a plain torch module, say) may round a row differently at another batch size.
     """
     starts = np.asarray(getattr(starts, "starts", starts), dtype=np.float64)
     if int(workers) != workers or workers < 1:

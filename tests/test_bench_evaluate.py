@@ -99,7 +99,9 @@ def test_policy_outcomes_equal_the_single_env(fixed, policy):
     for e, start in enumerate(st):
         ref = _single(start, policy, 60)
         assert ro.outcome_names()[e] == ref["outcome"] and ro.steps[e] == ref["steps"]
-        np.testing.assert_allclose(ro.obs[ro.rows(e)], np.array(ref["obs"]), rtol=1e-5, atol=1e-4)
+        # the policy's rows do not depend on the batch (agents.inference): the same bits
+        np.testing.assert_array_equal(ro.obs[ro.rows(e)], np.array(ref["obs"]))
+        np.testing.assert_array_equal(ro.actions[ro.rows(e)], np.array(ref["act"]))
     assert np.abs(ro.actions).max() > 0.5  # the policy really steers
 
 
@@ -118,10 +120,9 @@ def test_batching_and_beside_do_not_change_episodes(fixed, policy, tmp_path):
     b = ev.run(ENV, st, tree, policy, batch=3, env_kwargs=kw, drive_name="tree", beside_name="policy")
     for k in ("offsets", "outcome", "returns", "obs", "pose", "actions", "reward", "final_obs"):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
-    # torch's float32 matmul rounds a row differently at batch 1 (gemv) than in a batch
-    np.testing.assert_allclose(a.beside, b.beside, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(a.beside, b.beside)  # the policy's rows do not depend on the batch
     np.testing.assert_array_equal(a.actions, tree(a.obs))  # the tree drove
-    np.testing.assert_allclose(a.beside, policy(a.obs), rtol=0, atol=1e-6)  # the policy labelled its states
+    np.testing.assert_array_equal(a.beside, policy(a.obs))  # the policy labelled its states
     # the tree beside the policy: same trajectory as the policy alone, tree predicted on it
     c = ev.run(ENV, st, policy, tree, batch=2, env_kwargs=kw, drive_name="policy", beside_name="tree")
     np.testing.assert_array_equal(c.obs, base.obs)
@@ -134,6 +135,28 @@ def test_batching_and_beside_do_not_change_episodes(fixed, policy, tmp_path):
     assert d.meta["drive"] == "policy" and d.meta["beside"] == "tree"
     assert d.meta["env_kwargs"]["max_episode_steps"] == 50
     assert np.array_equal(d.step_index[d.rows(1)], np.arange(d.steps[1]))
+
+
+def test_batch_size_and_workers_change_no_episode(fixed):
+    """The shipped policy from 70 fixed starts at batch 1, 3, 64 and 1000 (capped at the 70 starts)
+    and on two worker processes: every outcome, observation and action bit-identical, because
+    each row's forward pass is independent of the batch (agents.inference) and hulls never
+    interact. Episodes are cut at 260 steps to keep the test short; the starts include ones
+    where the shipped policy docks (753, 660, 872, 592, 743, 201) or crashes (281, 455, 497)
+    before that, and the queue refills vessels."""
+    import agents
+
+    shipped = agents.load_policy(agents.DEFAULT_POLICY)
+    kw = _kwargs(fixed, 260)
+    st = fixed.starts[list(range(61)) + [753, 660, 872, 592, 743, 201, 281, 455, 497]]
+    runs = {b: ev.run(ENV, st, shipped, batch=b, env_kwargs=kw, drive_name="policy") for b in (1, 3, 64, 1000)}
+    runs["2 workers"] = ev.run(ENV, st, shipped, batch=64, env_kwargs=kw, drive_name="policy", workers=2)
+    base = runs[64]
+    assert set(base.outcome_names()) == {"docked", "crashed", "timeout"} and base.meta["batch"] == 64
+    for name, ro in runs.items():
+        for k in ("offsets", "outcome", "returns", "obs", "actions", "final_obs", "final_pose"):
+            np.testing.assert_array_equal(getattr(ro, k), getattr(base, k), err_msg=f"batch {name}: {k}")
+        assert ro.digest() == base.digest()
 
 
 def test_bad_input_and_files_raise(fixed, tmp_path):

@@ -148,9 +148,10 @@ def default_path(env_id: str, out_dir: str | Path | None = None) -> Path:
 def load(path_or_env_id: str | Path, *, check_config: bool = True) -> StartSet:
     """Read and validate a start-set file (a path, or an env id for the published set).
 
-    Checks the format tag, shape (n, 6), finiteness, the SHA-256, |ψ| ≤ π, the seed, and
+    Checks the format tag, shape (n, 6), finiteness, the SHA-256, |ψ| ≤ π, the seed,
     (``check_config``) that the recorded DockingConfig equals the id's current one: a set
-    drawn in another env configuration would score a different task. Raises ValueError.
+    drawn in another env configuration would score a different task, and that every row
+    is a start the env accepts (``check_rows``). Raises ValueError.
     """
     p = Path(path_or_env_id)
     if not p.suffix and not p.exists():
@@ -194,7 +195,35 @@ def load(path_or_env_id: str | Path, *, check_config: bool = True) -> StartSet:
                           if current.get(k) != obj["docking_config"].get(k))
             raise ValueError(f"{p}: drawn with another DockingConfig than {env_id!r} has now (fields {diff}); "
                              "regenerate with `dockbench starts --env " + env_id + "`")
+    check_rows(starts, obj["docking_config"], where=str(p))
     return StartSet(env_id, seed, starts, obj["docking_config"], digest, str(p))
+
+
+def check_rows(starts: np.ndarray, config: dict, where: str = "start set") -> None:
+    """ValueError naming ``where``, the first bad row and its problem unless every row of
+    ``starts`` (n, 6) passes the test ``reset(options={"start": row})`` applies
+    (``HarbourSimulation.start_problem``), in the harbour of the recorded ``config``.
+
+    Done on load, so a bad set fails before any episode runs rather than part-way through an
+    evaluation.
+    """
+    from envs.simulation import HarbourSimulation
+
+    harbour = config.get("harbour", "trondheim") if isinstance(config, dict) else None
+    try:
+        sim = HarbourSimulation(1, harbour=harbour)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: docking_config has no usable harbour ({exc})") from None
+    try:
+        bad = [(k, problem) for k, row in enumerate(starts)
+               if (problem := sim.start_problem(0, row)) is not None]
+    finally:
+        sim.close()
+    if bad:
+        k, problem = bad[0]
+        more = f" ({len(bad)} bad rows in all: {[i for i, _ in bad[:10]]}{' ...' if len(bad) > 10 else ''})" \
+            if len(bad) > 1 else ""
+        raise ValueError(f"{where}: start row {k} {np.round(starts[k], 3).tolist()} {problem}{more}")
 
 
 def check(path_or_env_id: str | Path, indices=None) -> list[int]:

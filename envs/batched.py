@@ -34,7 +34,8 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
 
     ``options`` of ``reset``: ``reset_mask`` (bool (N,), which vessels to reset;
     others keep going), ``starts`` ((N, 6) array or list with None for "draw at
-    random", in the single env's [x, y, psi, u, v, r] format). Keyword
+    random", in the single env's [x, y, psi, u, v, r] format, checked and refused
+    with a ``ValueError`` as the single env's ``options["start"]`` is). Keyword
     arguments are those of ``AsvDockingEnv`` (``DockingConfig``).
     """
 

@@ -57,7 +57,13 @@ class AsvDockingEnv(gym.Env):
     average). Starts are drawn with ``self.np_random`` (area-uniform water
     ``min_start_distance``…``max_start_distance`` from the berth, clearance
     ``start_clearance`` from every obstacle, random heading and velocity), or given by
-    ``reset(options={"start": [x, y, psi, u, v, r]})`` (or a dict with those keys).
+    ``reset(options={"start": [x, y, psi, u, v, r]})`` (or a dict with those keys). A given
+    start is checked before anything moves (``HarbourSimulation.start_problem``; random
+    starts pass the same test) and refused with a ``ValueError`` naming the problem and the
+    allowed range unless it is finite, (x, y) lies in the harbour's water (inside its bounds
+    and water outline, on no obstacle), the hull overlaps no obstacle (MuJoCo distance > 0),
+    the speed |(u, v)| ≤ 10 m/s and |r| ≤ 1 rad/s (what the contact checks are built for,
+    about 1.5 × Gunnerus' top speed; also the observation bound of u, v); ψ may be any finite angle.
     Outcomes and the reward are documented in ``envs.task``; ``info`` carries
     ``outcome``, each reward term as ``reward_<term>``, ``command`` (the physical
     command [N, N, N, rad, rad]) and ``thrusters`` (the actual thruster state).

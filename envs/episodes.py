@@ -10,6 +10,7 @@ import dataclasses
 import math
 from typing import Any, NamedTuple
 
+import mujoco
 import numba
 
 import numpy as np
@@ -123,6 +124,13 @@ class DockingConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        # Random starts must pass the test given starts pass (HarbourSimulation.start_problem).
+        if math.hypot(self.max_start_surge, self.max_start_sway) > HarbourSimulation.START_SPEED_LIMIT:
+            raise ValueError(f"max_start_surge and max_start_sway ({self.max_start_surge}, {self.max_start_sway} m/s) "
+                             f"allow start speeds above {HarbourSimulation.START_SPEED_LIMIT} m/s")
+        if self.max_start_yaw_rate > HarbourSimulation.START_YAW_RATE_LIMIT:
+            raise ValueError(f"max_start_yaw_rate must be <= {HarbourSimulation.START_YAW_RATE_LIMIT} rad/s, "
+                             f"got {self.max_start_yaw_rate!r}")
         for name in ("current_direction", "wind_direction"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite (rad), got {getattr(self, name)!r}")
@@ -187,16 +195,17 @@ class DockingEpisodes:
                 sim.control_scalars)
 
     def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None) -> dict:
-        """Start episodes of ``hulls``: at ``starts[k]`` where given (validated), else drawn from ``rngs[k]``."""
+        """Start episodes of ``hulls``: at ``starts[k]`` where given, else drawn from ``rngs[k]``.
+
+        Given starts are all checked first (``check_starts``): if one is refused, nothing
+        has changed. Drawn starts pass the same check by construction.
+        """
+        if starts is not None:
+            self.check_starts([(int(h), s) for h, s in zip(hulls, starts) if s is not None])
         for k, h in enumerate(hulls):
             start = None if starts is None else starts[k]
             if start is None:
                 start = self.sim.sample_start(rngs[k], int(h), **self.start_kwargs)
-            else:
-                clearance = self.sim.start_clearance(int(h), start)
-                if clearance <= 0.0:
-                    raise ValueError(f"start {np.round(start, 3).tolist()} overlaps an obstacle "
-                                     f"(distance {clearance:.2f} m)")
             self.starts[h] = start
         self.sim.set_state(hulls, self.starts[hulls])
         self.sim.refresh()
@@ -205,6 +214,26 @@ class DockingEpisodes:
         self.done[hulls] = False
         self.prev_distance[hulls] = sensed["berth_distance"][hulls]
         return sensed
+
+    def check_starts(self, given: list[tuple[int, np.ndarray]]) -> None:
+        """ValueError naming the first of ``given`` (hull, start) pairs that cannot begin an episode.
+
+        The test is ``HarbourSimulation.start_problem``: position in the harbour's water
+        and bounds, hull clear of every obstacle (MuJoCo's distance > 0), speed and yaw
+        rate within the simulation's limits. It places hulls to ask MuJoCo, so the state
+        is put back on a refusal: the other hulls' episodes (and this one's) go on as before.
+        """
+        if not given:
+            return
+        sim, d = self.sim, self.sim.data
+        saved = [a.copy() for a in (d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, sim.contact)]
+        for h, start in given:
+            problem = sim.start_problem(h, start)
+            if problem is not None:
+                for dst, src in zip((d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, sim.contact), saved):
+                    dst[:] = src
+                mujoco.mj_kinematics(sim.model, d)  # geom poses of the restored state
+                raise ValueError(f"start {np.round(np.asarray(start, dtype=float), 3).tolist()} {problem}")
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance all hulls one control step with clipped normalised ``actions`` (n, 5).

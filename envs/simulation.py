@@ -358,6 +358,13 @@ class HarbourSimulation:
         return out
 
     # ------------------------------------------------------------- starting
+    # The fastest start the simulation is built for: ``contact_margin`` (the contact skip in
+    # ``step``) assumes speed |(u, v)| <= 10 m/s and |r| <= 1 rad/s, so a faster hull could pass
+    # into an obstacle within one control step unseen. 10 m/s is also the observation bound of
+    # u and v, and about 1.5 x Gunnerus' top speed (vessel.TOP_SPEED, 6.4 m/s).
+    START_SPEED_LIMIT = 10.0  # m/s, |(u, v)|
+    START_YAW_RATE_LIMIT = 1.0  # rad/s, |r|
+
     def sample_start(self, rng: np.random.Generator, hull: int, *, max_distance: float,
                      min_distance: float, clearance: float, max_surge: float,
                      max_sway: float, max_yaw_rate: float, max_tries: int = 10_000) -> np.ndarray:
@@ -365,9 +372,15 @@ class HarbourSimulation:
 
         Position area-uniform in the navigable water with ``min_distance`` ≤ d ≤
         ``max_distance`` from the berth, heading uniform, velocities uniform in the
-        given ranges; rejected unless MuJoCo's distance from the hull to every
-        obstacle is at least ``clearance``. Leaves the hull placed at the start.
+        given ranges; accepted by the same test as a given start (``start_problem``),
+        with MuJoCo's hull-to-obstacle distance at least ``clearance`` (and > 0).
+        Leaves the hull placed at the start.
         """
+        if not (math.hypot(max_surge, max_sway) <= self.START_SPEED_LIMIT
+                and abs(max_yaw_rate) <= self.START_YAW_RATE_LIMIT):
+            raise ValueError(f"start velocity ranges (max_surge {max_surge}, max_sway {max_sway} m/s, "
+                             f"max_yaw_rate {max_yaw_rate} rad/s) exceed the start limits: |(u, v)| <= "
+                             f"{self.START_SPEED_LIMIT} m/s, |r| <= {self.START_YAW_RATE_LIMIT} rad/s")
         for _ in range(max_tries):
             radius = math.sqrt(rng.uniform(min_distance**2, max_distance**2))
             angle = rng.uniform(-math.pi, math.pi)
@@ -377,15 +390,83 @@ class HarbourSimulation:
             r = rng.uniform(-max_yaw_rate, max_yaw_rate)
             x = self.berth_xy[0] + radius * math.cos(angle)
             y = self.berth_xy[1] + radius * math.sin(angle)
-            # Inside the water's outline; obstacles are MuJoCo's to judge (below).
-            if not harbour_lib.point_in_polygon(np.array([[x, y]]), self._water)[0]:
-                continue
             start = np.array([x, y, psi, u, v, r])
-            if self.start_clearance(hull, start) >= clearance:
+            if self._start_fault(hull, start, clearance) is None:
                 return start
         raise RuntimeError(f"no start found in {max_tries} draws: the harbour's water has no "
                            f"point {min_distance}-{max_distance} m from the berth with "
                            f"{clearance} m clearance")
+
+    def _start_fault(self, hull: int, start, clearance: float) -> tuple[str, float] | None:
+        """The first test ``start`` fails as (test, value), or None: cheap tests first, so the
+        sampler's rejections cost little; places ``hull`` at the start if it gets to MuJoCo."""
+        x, y, psi, u, v, r = (float(s) for s in start)
+        if not all(map(math.isfinite, (x, y, psi, u, v, r))):
+            return "finite", math.nan
+        speed = math.hypot(u, v)
+        if speed > self.START_SPEED_LIMIT:
+            return "speed", speed
+        if abs(r) > self.START_YAW_RATE_LIMIT:
+            return "yaw_rate", r
+        xmin, ymin, xmax, ymax = self.harbour.bounds
+        if not (xmin <= x <= xmax and ymin <= y <= ymax):
+            return "bounds", math.nan
+        # Inside the water's outline; obstacles are MuJoCo's to judge (below).
+        if not harbour_lib.point_in_polygon(np.array([[x, y]]), self._water)[0]:
+            return "water", math.nan
+        distance = self.start_clearance(hull, start)
+        if not (distance >= clearance and distance > 0.0):
+            return "clearance", distance
+        return None
+
+    def start_problem(self, hull: int, start, clearance: float = 0.0) -> str | None:
+        """Why ``start`` [x, y, ψ, u, v, r] cannot begin an episode, or None if it can.
+
+        A start is valid when it is finite; its speed |(u, v)| ≤ ``START_SPEED_LIMIT`` and
+        |r| ≤ ``START_YAW_RATE_LIMIT``; (x, y) lies within the harbour's bounds and inside
+        its water outline; and MuJoCo's distance from the hull to every obstacle is > 0 and
+        ≥ ``clearance`` (m). ψ may be any finite angle. The same test accepts random starts
+        (``sample_start``). Places ``hull`` at the start if the position tests pass.
+        """
+        fault = self._start_fault(hull, start, clearance)
+        if fault is None:
+            return None
+        test, value = fault
+        x, y, psi, u, v, r = (float(s) for s in start)
+        h = self.harbour
+        xmin, ymin, xmax, ymax = h.bounds
+        where = (f"allowed: (x, y) in the water of harbour {h.name!r}, within x in [{xmin:g}, {xmax:g}] m, "
+                 f"y in [{ymin:g}, {ymax:g}] m, outside every obstacle")
+        if test == "finite":
+            return f"must be finite, got {[x, y, psi, u, v, r]}"
+        if test == "speed":
+            return (f"has speed |(u, v)| = {value:.4g} m/s; allowed: at most {self.START_SPEED_LIMIT:g} m/s "
+                    f"(the speed the simulation's contact checks are built for)")
+        if test == "yaw_rate":
+            return f"has yaw rate r = {value:.4g} rad/s; allowed: |r| <= {self.START_YAW_RATE_LIMIT:g} rad/s"
+        if test == "bounds":
+            return f"has (x, y) = ({x:.6g}, {y:.6g}) m outside the harbour's bounds; {where}"
+        # Name the obstacle the position lies in (land, quay, pier...), if any.
+        xy = np.array([[x, y]])
+        on = [o for o, poly in zip(h.obstacles, h.obstacle_polygons)
+              if harbour_lib.point_in_polygon(xy, poly)[0]]
+        if on:
+            return f"is on land: (x, y) = ({x:.6g}, {y:.6g}) m lies inside {on[0].kind} {on[0].name!r}; {where}"
+        if test == "water":
+            return f"has (x, y) = ({x:.6g}, {y:.6g}) m outside the harbour's water outline; {where}"
+        # The hull stands at the start (the MuJoCo test ran): name the obstacle nearest its nearest point.
+        _, point = self.nearest_obstacle([hull])
+        gaps = [float(harbour_lib.boundary_distance(point, poly)[0]) for poly in h.obstacle_polygons]
+        # No point beyond sensor_range (a clearance that large): no obstacle to name.
+        name = "the nearest obstacle" if not np.all(np.isfinite(point)) else \
+            "{0.kind} {0.name!r}".format(h.obstacles[int(np.argmin(gaps))])
+        need = "> 0 m" if clearance <= 0.0 else f">= {clearance:g} m"
+        if value <= 0.0:
+            return (f"overlaps {name}: the hull at (x, y, psi) = ({x:.6g}, {y:.6g}, {psi:.4g}) "
+                    f"reaches {-value:.2f} m into it (MuJoCo hull-to-obstacle distance {value:.2f} m); "
+                    f"allowed: the hull clear of every obstacle, distance {need}")
+        return (f"puts the hull {value:.2f} m from {name}; allowed: hull-to-obstacle "
+                f"distance {need}")
 
     def start_clearance(self, hull: int, start) -> float:
         """Place ``hull`` at ``start`` and return its distance to the nearest obstacle (m)."""

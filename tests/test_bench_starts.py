@@ -88,6 +88,39 @@ def test_loader_rejects_damaged_or_stale_files(tmp_path, edit, match):
         starts.load(_damaged(tmp_path, edit))
 
 
+def _with_rows(tmp_path, rows):
+    """The committed set with ``rows`` {index: start} replaced, its SHA-256 recomputed (only the rows are bad)."""
+    obj = json.loads(open(starts.default_path("AsvDocking-v0")).read())
+    for k, row in rows.items():
+        obj["starts"][k] = list(row)
+    obj["starts_sha256"] = starts.sha256(np.array(obj["starts"]))
+    p = tmp_path / "bad_row.json"
+    p.write_text(json.dumps(obj))
+    return p
+
+
+@pytest.mark.parametrize("row, match", [
+    ([1e9, 0.0, 0.0, 0.0, 0.0, 0.0], r"outside the harbour's bounds.*x in \[-700, 800\] m"),
+    ([-260.0, 50.0, 0.0, 0.0, 0.0, 0.0], "on land.*inside pier 'pir1'"),
+    ([0.0, -9.0, 0.0, 0.0, 0.0, 0.0], "overlaps quay 'brattora'"),
+    ([0.0, 100.0, 0.0, 15.0, 0.0, 0.0], "at most 10 m/s"),
+    ([0.0, 100.0, 0.0, 0.0, 0.0, 3.0], r"\|r\| <= 1 rad/s"),
+])
+def test_loader_refuses_a_set_with_a_bad_start_naming_file_row_and_problem(tmp_path, row, match):
+    path = _with_rows(tmp_path, {417: row})
+    with pytest.raises(ValueError, match=rf"bad_row\.json: start row 417 .*{match}") as err:
+        starts.load(path)
+    assert "bad rows in all" not in str(err.value)
+
+
+def test_loader_counts_every_bad_row(tmp_path):
+    path = _with_rows(tmp_path, {5: [1e9, 0.0, 0.0, 0.0, 0.0, 0.0], 9: [-260.0, 50.0, 0.0, 0.0, 0.0, 0.0]})
+    with pytest.raises(ValueError, match=r"start row 5 .*outside.* \(2 bad rows in all: \[5, 9\]\)"):
+        starts.load(path)
+    with pytest.raises(ValueError, match="start row 5"):  # the rows are checked without the config check too
+        starts.load(path, check_config=False)
+
+
 def test_loader_errors_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="no start-set file"):
         starts.load(tmp_path / "missing.json")

@@ -111,8 +111,101 @@ def test_unknown_kwargs_and_options_raise():
         e.reset(options={"begin": 1})
     with pytest.raises(ValueError, match="shape"):
         e.reset(options={"start": [1.0, 2.0]})
-    with pytest.raises(ValueError, match="overlaps"):
+    with pytest.raises(ValueError, match="on land"):
         e.reset(options={"start": [*e.sim.obstacle_centre[0], 0.0, 0.0, 0.0, 0.0]})
+    e.close()
+
+
+def _bad_starts():
+    """(start, message) pairs for the default harbour: each start breaks one rule of a given start."""
+    from envs.harbour import TRONDHEIM
+
+    bx, by = TRONDHEIM.berth.x, TRONDHEIM.berth.y
+    pier = np.mean(next(o for o in TRONDHEIM.obstacles if o.name == "pir1").outline, axis=0)
+    bounds = r"x in \[-700, 800\] m, y in \[-300, 560\] m"
+    return [
+        pytest.param([1e9, 0.0, 0.0, 0.0, 0.0, 0.0], "outside the harbour's bounds.*" + bounds, id="far-away"),
+        pytest.param([bx, -1e9, 0.0, 0.0, 0.0, 0.0], "outside the harbour's bounds.*" + bounds, id="far-south"),
+        pytest.param([*pier, 0.0, 0.0, 0.0, 0.0], "on land.*inside pier 'pir1'.*" + bounds, id="on-a-pier"),
+        pytest.param([bx, by - 30.0, 0.0, 0.0, 0.0, 0.0], "on land.*inside quay 'brattora'", id="on-the-quay"),
+        # CG in the water 3 m off the quay face, bow east: the 4.8 m half-beam reaches 1.8 m into the quay.
+        pytest.param([bx, by - 9.0, 0.0, 0.0, 0.0, 0.0], "overlaps quay 'brattora'.*1.80 m.*distance > 0 m",
+                     id="hull-overlaps-the-quay"),
+        pytest.param([bx, by + 100.0, 0.0, 12.0, 0.0, 0.0], r"speed \|\(u, v\)\| = 12 m/s.*at most 10 m/s",
+                     id="too-fast"),
+        pytest.param([bx, by + 100.0, 0.0, -8.0, 6.5, 0.0], r"speed .*10.31 m/s.*at most 10 m/s", id="too-fast-uv"),
+        pytest.param([bx, by + 100.0, 0.0, 0.0, 0.0, -1.5], r"yaw rate r = -1.5 rad/s.*\|r\| <= 1 rad/s",
+                     id="spinning"),
+        pytest.param([np.nan, by, 0.0, 0.0, 0.0, 0.0], "must be finite", id="nan"),
+        pytest.param([bx, by + 100.0, 0.0, np.inf, 0.0, 0.0], "must be finite", id="inf"),
+    ]
+
+
+@pytest.mark.parametrize("start, match", _bad_starts())
+def test_given_start_is_refused_naming_the_problem(env, start, match):
+    with pytest.raises(ValueError, match=match):
+        env.reset(options={"start": start})
+    with pytest.raises(ValueError, match=match):
+        env.reset(options={"start": dict(zip(("x", "y", "psi", "u", "v", "r"), start))})
+
+
+@pytest.mark.parametrize("start, match", _bad_starts())
+def test_batched_env_refuses_the_same_starts(start, match):
+    from envs.batched import AsvDockingVectorEnv
+
+    vec = AsvDockingVectorEnv(3)
+    vec.reset(seed=0)
+    good = vec.starts[0].copy()
+    with pytest.raises(ValueError, match=match):
+        vec.reset(options={"starts": [good, None, start]})
+    vec.close()
+
+
+def test_refused_start_leaves_the_running_episode_untouched():
+    """The overlap test places the hull to ask MuJoCo: a refusal puts everything back, bit for bit."""
+    a, b = AsvDockingEnv(), AsvDockingEnv()
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, 5))
+    out = []
+    for env in (a, b):
+        env.reset(seed=9)
+        obs = [env.step(x)[0] for x in actions[:10]]
+        if env is b:
+            x, y = env.sim.berth_xy
+            with pytest.raises(ValueError, match="overlaps"):
+                env.reset(options={"start": [x, y - 9.0, 0.0, 0.0, 0.0, 0.0]})
+        obs += [env.step(x)[0] for x in actions[10:]]
+        out.append(np.array(obs))
+    np.testing.assert_array_equal(out[0], out[1])
+    a.close()
+    b.close()
+
+
+def test_starts_at_the_limits_are_accepted(env):
+    x, y = env.sim.berth_xy
+    for start in ([x, y + 100.0, 0.3, -6.0, 8.0, 1.0],  # |(u, v)| = 10 m/s exactly, |r| = 1 rad/s
+                  [x, y + 100.0, 7.0, 10.0, 0.0, -1.0],  # any finite heading
+                  [x, y - 5.0, 0.0, 0.0, 0.0, 0.0]):  # 2.2 m off the quay face
+        _, info = env.reset(options={"start": start})
+        np.testing.assert_array_equal(info["start"], start)
+
+
+def test_random_start_ranges_must_fit_the_start_limits():
+    with pytest.raises(ValueError, match="above 10.0 m/s"):
+        AsvDockingEnv(max_start_surge=10.0, max_start_sway=0.5)
+    with pytest.raises(ValueError, match="max_start_yaw_rate must be <= 1.0"):
+        AsvDockingEnv(max_start_yaw_rate=1.5)
+
+
+@pytest.mark.parametrize("kwargs", [dict(), dict(harbour="basin"),
+                                    dict(min_start_distance=0.0, start_clearance=0.0, max_start_surge=9.9,
+                                         max_start_sway=1.0, max_start_yaw_rate=1.0)])
+def test_drawn_starts_pass_the_given_start_check(kwargs):
+    """The sampler and the check of given starts agree: every drawn start is accepted as a given one."""
+    e = AsvDockingEnv(**kwargs)
+    for seed in range(250):
+        _, info = e.reset(seed=seed)
+        assert e.sim.start_problem(0, info["start"]) is None, (seed, info["start"])
+        e.reset(options={"start": info["start"]})
     e.close()
 
 

@@ -103,6 +103,12 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(f"options['starts'] must have one entry per vessel ({n}), got {len(given)}")
             starts = [None if s is None else parse_start(s, f"options['starts'][{i}]")
                       for i, s in enumerate(given)]
+        if starts is not None:
+            # every given start of every model is checked before any hull is reset, so a
+            # refused start leaves all vessels as they were
+            for sl, ep in zip(self.slices, self.chunks):
+                ep.check_starts([(int(h), starts[h + sl.start]) for h in np.flatnonzero(mask[sl])
+                                 if starts[h + sl.start] is not None])
         obs = np.zeros((n, 9))
         for sl, ep in zip(self.slices, self.chunks):
             hulls = np.flatnonzero(mask[sl])

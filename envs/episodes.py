@@ -221,19 +221,24 @@ class DockingEpisodes:
         The test is ``HarbourSimulation.start_problem``: position in the harbour's water
         and bounds, hull clear of every obstacle (MuJoCo's distance > 0), speed and yaw
         rate within the simulation's limits. It places hulls to ask MuJoCo, so the state
-        is put back on a refusal: the other hulls' episodes (and this one's) go on as before.
+        is always put back: a check changes nothing, and after a refusal the other hulls'
+        episodes (and this one's) go on as before, also when the caller checks several
+        models before resetting any.
         """
         if not given:
             return
         sim, d = self.sim, self.sim.data
-        saved = [a.copy() for a in (d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, sim.contact)]
-        for h, start in given:
-            problem = sim.start_problem(h, start)
-            if problem is not None:
-                for dst, src in zip((d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, sim.contact), saved):
-                    dst[:] = src
-                mujoco.mj_kinematics(sim.model, d)  # geom poses of the restored state
-                raise ValueError(f"start {np.round(np.asarray(start, dtype=float), 3).tolist()} {problem}")
+        state = (d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, sim.contact)
+        saved = [a.copy() for a in state]
+        try:
+            for h, start in given:
+                problem = sim.start_problem(h, start)
+                if problem is not None:
+                    raise ValueError(f"start {np.round(np.asarray(start, dtype=float), 3).tolist()} {problem}")
+        finally:
+            for dst, src in zip(state, saved):
+                dst[:] = src
+            mujoco.mj_kinematics(sim.model, d)  # geom poses of the restored state
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance all hulls one control step with clipped normalised ``actions`` (n, 5).

@@ -161,6 +161,30 @@ def test_batched_env_refuses_the_same_starts(start, match):
     vec.close()
 
 
+def test_batched_refusal_in_a_later_model_resets_no_vessel():
+    """40 vessels are two MuJoCo models (32 + 8 hulls); a bad start for vessel 38 is refused
+    before vessel 0's new start is applied, so every episode goes on as if nothing was asked."""
+    from envs.batched import AsvDockingVectorEnv
+
+    actions = np.random.default_rng(1).uniform(-1, 1, (6, 40, 5))
+    runs = []
+    for refuse in (False, True):
+        vec = AsvDockingVectorEnv(40)
+        vec.reset(seed=3)
+        obs = [vec.step(a)[0] for a in actions[:3]]
+        if refuse:
+            starts = [None] * 40
+            starts[0] = vec.starts[5].copy()
+            starts[38] = [1e9, 0.0, 0.0, 0.0, 0.0, 0.0]
+            with pytest.raises(ValueError, match="outside the harbour's bounds"):
+                vec.reset(options={"starts": starts, "reset_mask": np.array([True] + [False] * 37 + [True, False])})
+        obs += [vec.step(a)[0] for a in actions[3:]]
+        runs.append((np.array(obs), vec.starts.copy()))
+        vec.close()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
 def test_refused_start_leaves_the_running_episode_untouched():
     """The overlap test places the hull to ask MuJoCo: a refusal puts everything back, bit for bit."""
     a, b = AsvDockingEnv(), AsvDockingEnv()

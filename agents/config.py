@@ -4,6 +4,11 @@ Groups: ``env``, ``collector``, ``optim``, ``loss``, ``logging``, ``checkpoint``
 top-level ``seed`` (the only seed: Python, NumPy, torch and the vessels' start
 generators all derive from it, see ``agents.train.seed_everything``).
 
+The defaults are the recipe of the shipped policy (``agents/trained/config.json``, run
+s7-h-seed43): plain ``dockbench train`` trains it, with ``seed=43`` the shipped run's seed.
+Options the recipe leaves off (berth starts, box curriculum, std anneal, state-dependent
+std, warm start) stay because documented runs used them (``results/ppo/README.md``).
+
 Overrides on the command line are ``group.field=value`` (value parsed as JSON,
 else taken as a string), e.g. ``optim.lr=1e-4 env.num_envs=32``.
 """
@@ -13,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,35 +45,46 @@ class EnvConfig:
     # DockingTask overrides (reward weights only; tolerances untouched), passed as task=DockingTask(**task).
     # c_proximity 0.05 -> 0.01: the env's per-step quay-proximity penalty (~0.03/step running
     # along the quay 20 m from the berth) outweighed the progress reward of a slow final approach.
-    task: dict = field(default_factory=lambda: {"c_proximity": 0.01})
-    # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth point.
-    shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.1, "k_heading": 1.0,
+    # c_progress 0: the env's straight-line progress reward is replaced by the geodesic pull below.
+    task: dict = field(default_factory=lambda: {"c_proximity": 0.01, "c_progress": 0.0})
+    # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth
+    # point; the pull towards it is geodesic (k_geodesic: round the piers, the straight line
+    # wherever the berth is in sight) instead of straight-line (k_dist 0); a linger cost far
+    # out and a closing-speed cost towards obstacles (agents/README.md says why each).
+    shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.0, "k_heading": 1.0,
                                                    "k_speed": 0.5, "length": 20.0,
                                                    "k_near": 0.4, "near_length": 15.0,
-                                                   "k_obstacle": 2.0, "obstacle_length": 5.0})
-    reward_scale: float = 1.0  # TorchRL RewardScaling on the training reward (logged returns stay raw)
+                                                   "k_obstacle": 2.0, "obstacle_length": 5.0,
+                                                   "k_linger": 0.03, "linger_length": 20.0,
+                                                   "k_closing": 0.1, "closing_time": 10.0,
+                                                   "k_geodesic": 0.2, "geodesic_margin": 30.0,
+                                                   "geodesic_penalty": 2.0, "geodesic_margin_kinds": "pier",
+                                                   "geodesic_line_of_sight": 1})
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
     # Upper bounds on ObservationNorm scales by feature name (envs.episodes.OBS_NAMES), e.g.
     # {"x_tilde": 30, "y_tilde": 30, "d_o": 15}: rollout stds of ~230 m leave 1 m near the berth
     # (0.7 m quay clearance) at 0.004 normalised units; capping trades range for resolution.
-    obs_scale_max: dict = field(default_factory=lambda: {"x_tilde": 30.0, "y_tilde": 30.0, "d_o": 15.0})
+    # The recipe's 5 m (x̃, ỹ, d_o), 0.5 rad (ψ̃), 0.5 m/s (u): 1 m near the berth is 0.2 units.
+    obs_scale_max: dict = field(default_factory=lambda: {"x_tilde": 5.0, "y_tilde": 5.0, "d_o": 5.0,
+                                                         "psi_tilde": 0.5, "u": 0.5})
     # symlog(z) = sign(z)·log(1 + |z|) of the normalised observation z before actor and critic
-    # (agents.models): z reaches ~13 for x̃ at 400 m and ~60 for d_o at the sensor range.
-    obs_symlog: bool = False
-    # Fixed ObservationNorm locations by feature name (the rest stay the rollout means), e.g.
-    # {"x_tilde": 0, "y_tilde": 0, "psi_tilde": 0, "d_o": 0}: with obs_symlog, symlog's linear,
-    # finest-resolved range is then at the berth (x̃ = ỹ = ψ̃ = 0) and at the quay (d_o = 0),
-    # not at the rollout mean (x̃ ≈ -17 m, d_o ≈ 117 m in s3-n). Why: the deterministic policy's
-    # rest pose near the berth moved by metres with tiny weight updates (every start converges
-    # to it, so evaluations swung 0.8 → 0.0 → 0.8); a policy whose inputs resolve the last
-    # metres finely can hold that pose with a high feedback gain.
-    obs_loc_fixed: dict = field(default_factory=dict)
+    # (agents.models): with the capped scales, 400 m is symlog(80) = 4.4 instead of z = 80.
+    obs_symlog: bool = True
+    # Fixed ObservationNorm locations by feature name (the rest stay the rollout means): with
+    # obs_symlog, symlog's linear, finest-resolved range is then at the berth (x̃ = ỹ = ψ̃ = 0),
+    # at rest (u = v = r = 0) and at the quay (d_o = 0), not at the rollout mean (x̃ ≈ -17 m,
+    # d_o ≈ 117 m). Why: the deterministic policy's rest pose near the berth moved by metres
+    # with tiny weight updates (every start converges to it, so evaluations swung 0.8 → 0.0 →
+    # 0.8); a policy whose inputs resolve the last metres finely can hold that pose with a
+    # high feedback gain.
+    obs_loc_fixed: dict = field(default_factory=lambda: {"x_tilde": 0.0, "y_tilde": 0.0, "psi_tilde": 0.0,
+                                                         "u": 0.0, "v": 0.0, "r": 0.0, "d_o": 0.0})
     # "env": the actor's tanh output is the env action; "thrust_linear": it spans f1, f2's
     # [-70, 100] kN linearly (agents.models.thrust_linear), so zero-mean exploration noise is
     # zero-mean in thrust and tanh(μ) is the controller that was trained (the env's piecewise
     # map turns noise into a mean forward push). The policy file records the map.
-    action_map: str = "env"
+    action_map: str = "thrust_linear"
     # Curriculum on the start distance: max_start_distance grows linearly from
     # curriculum_start_distance to kwargs' max_start_distance (400 m default) over
     # curriculum_frames; 0 disables it.
@@ -90,9 +107,10 @@ class EnvConfig:
     replay_capacity: int = 1024
     # Slip starts: after slip_after_frames, the next slip_start_fraction of the vessels (after
     # the near-start and replay ones) start behind the piers (agents.torchrl_env.slip_regions),
-    # where the line to the berth runs through a pier: every crash of the session-2 policy was
-    # there (~15 % of the env's starts).
-    slip_start_fraction: float = 0.2  # the shipped run s3-n-seed42 (0 = off)
+    # where the line to the berth runs through a pier: every crash of a policy trained without
+    # them started there (~15 % of the env's starts). Half of the vessels, not 20 % or 35 %:
+    # with 35 % the slips were still most of the failures left (results/ppo/README.md).
+    slip_start_fraction: float = 0.5  # 0 = off
     slip_after_frames: int = 1_500_000
     berth_starts: bool = False
     # Docking-box curriculum: in training (never in evaluation) a vessel also counts as docked
@@ -104,39 +122,33 @@ class EnvConfig:
     box_position0: float = 12.0  # m
     box_heading0: float = 30.0  # deg
     box_speed0: float = 1.0  # m/s
-    # Tighter docking box in training only (0 = the env's): the training env ends an episode
-    # as docked only inside train_box_position m / train_box_heading deg / train_box_speed m/s,
-    # each at most the env's; evaluation always uses the env's box. Why: the stochastic
-    # policy's noise carried it over the last metre, so tanh(μ) came to rest just outside the
-    # box (run s4-a-seed50 at 2.2 M frames: 49 of 60 starts rest 3.4-6 m from the berth,
-    # aligned, at 0.05 m/s); aiming at a smaller box leaves the deterministic policy a margin.
-    train_box_position: float = 0.0  # m
-    train_box_heading: float = 0.0  # deg
-    train_box_speed: float = 0.0  # m/s
+    # Tighter docking box in training only (0 = the env's 3 m): the training env ends an
+    # episode as docked only within train_box_position m of the berth (at most the env's; the
+    # heading and speed tolerances stay the env's); evaluation always uses the env's box. Why:
+    # the stochastic policy's noise carried it over the last metre, so tanh(μ) came to rest
+    # just outside the box (49 of 60 starts 3.4-6 m from the berth, aligned, at 0.05 m/s);
+    # aiming at a smaller box leaves the deterministic policy a margin.
+    train_box_position: float = 2.0  # m
     # Dwell docking in training only (0 = off): a vessel docks only after train_dwell_steps
-    # consecutive control steps inside the training box (the env's, or train_box_*'s), so that
-    # noise that carries the hull through the box for one step no longer pays; the training
-    # env's own box is then shrunk to nothing (training_task). Evaluation is unchanged.
-    train_dwell_steps: int = 0
+    # consecutive control steps inside the training box (the env's, or train_box_position's),
+    # so that noise that carries the hull through the box for one step no longer pays; the
+    # training env's own box is then shrunk to nothing (training_task). Evaluation is unchanged.
+    train_dwell_steps: int = 20
     near_start_radius0: float = 15.0  # m
     near_start_heading0: float = 30.0  # deg
     near_curriculum_frames: int = 1_500_000
 
 
 def _with_train_box(e: EnvConfig) -> dict:
-    """``e.task`` with the train_box_* tolerances (those that are set) in DockingTask units."""
+    """``e.task`` with train_box_position (if set) as the position tolerance."""
     out = dict(e.task)
     if e.train_box_position:
         out["position_tolerance"] = float(e.train_box_position)
-    if e.train_box_heading:
-        out["heading_tolerance"] = math.radians(e.train_box_heading)
-    if e.train_box_speed:
-        out["speed_tolerance"] = float(e.train_box_speed)
     return out
 
 
 def training_task(e: EnvConfig) -> dict:
-    """DockingTask overrides of the *training* env: ``e.task`` with the train_box_* tolerances
+    """DockingTask overrides of the *training* env: ``e.task`` with train_box_position
     (with dwell docking, a position tolerance of 1 µm: the wrapper docks, not the env)."""
     out = _with_train_box(e)
     if e.train_dwell_steps:
@@ -152,11 +164,24 @@ def training_dwell_box(e: EnvConfig) -> tuple[float, float, float]:
     return (t.position_tolerance, t.heading_tolerance, t.speed_tolerance)
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, e.g. under taskset or a cgroup)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+AUTOCAST_BF16_CHOICES = ("auto", True, False)
+
+
 @dataclass
 class CollectorConfig:
     frames_per_batch: int = 16384  # = num_envs x steps per vessel per batch (128 x 128)
     total_frames: int = 6_000_000
-    threads: int = 1  # torch threads while collecting (env + policy inference)
+    # torch threads while collecting: MuJoCo steps on the calling thread and the policy's
+    # forward pass on 128 x 9 inputs is too small to gain from splitting across threads.
+    threads: int = 1
 
 
 @dataclass
@@ -167,17 +192,27 @@ class OptimConfig:
     max_grad_norm: float = 0.5  # clipped separately for the actor and the critic parameters
     epochs: int = 5  # passes over each batch
     minibatch_size: int = 2048
-    threads: int = 2  # torch threads while optimising
-    # bf16 autocast for the learner's matmuls (AMX/AVX-512-BF16 CPUs: ~2x faster updates);
-    # network outputs are cast back to fp32 before log-probs and losses. Collection,
-    # evaluation and the exported policy stay fp32.
-    autocast_bf16: bool = False
+    # torch threads while optimising: every core this process may use (the 400-wide MLPs'
+    # matmuls scale with cores when the run is alone). Runs sharing the cores should each
+    # pass a share, e.g. optim.threads=1 for two runs on 2 cores, as the shipped run did.
+    # The saved config records the count; a rerun with another count can differ in the last bits.
+    threads: int = field(default_factory=available_cores)
+    # bf16 autocast for the learner's matmuls; network outputs are cast back to fp32 before
+    # log-probs and losses; collection, evaluation and the exported policy stay fp32.
+    # "auto": on only where the CPU runs bf16 matmuls natively (AVX512_BF16 or AMX-BF16: ~2x
+    # faster updates); elsewhere (e.g. AVX2 only) bf16 is emulated and a run is ~10x slower.
+    # true forces it (a warning on a CPU without native bf16), false never. Resolved once at
+    # trainer start (agents.train.resolve_autocast_bf16); the run's config.json records the
+    # value used under "resolved".
+    autocast_bf16: typing.Literal["auto", True, False] = "auto"
 
 
 @dataclass
 class LossConfig:
     gamma: float = 0.995
-    lmbda: float = 0.95
+    # GAE λ 0.98, not 0.95: at 0.25 s a step, 0.95 spreads credit over ~5 s, while a sway
+    # command shows in the position only after tens of seconds; with 0.98 the timeouts went.
+    lmbda: float = 0.98
     clip_epsilon: float = 0.2
     entropy_coeff: float = 0.0  # 0 disables ClipPPOLoss's (Monte-Carlo) entropy bonus
     critic_coeff: float = 0.5
@@ -247,6 +282,9 @@ class TrainConfig:
              f">= collector.frames_per_batch ({c.collector.frames_per_batch})")
         need(c.collector.threads >= 1, "collector.threads", "integer >= 1")
         need(c.optim.threads >= 1, "optim.threads", "integer >= 1")
+        bf16 = c.optim.autocast_bf16
+        need(any(type(bf16) is type(v) and bf16 == v for v in AUTOCAST_BF16_CHOICES), "optim.autocast_bf16",
+             '"auto", true, false')
         need(c.optim.lr > 0 and math.isfinite(c.optim.lr), "optim.lr", "finite > 0")
         need(c.optim.epochs >= 1, "optim.epochs", "integer >= 1")
         need(1 <= c.optim.minibatch_size <= c.collector.frames_per_batch, "optim.minibatch_size",
@@ -261,7 +299,6 @@ class TrainConfig:
         need(c.loss.std_anneal_start >= 0 and c.loss.std_anneal_frames >= 0, "loss.std_anneal_frames",
              ">= 0 (and loss.std_anneal_start >= 0)")
         need(-5.0 <= c.loss.final_log_std <= 2.0, "loss.final_log_std", "[-5, 2] (the log std's clamp)")
-        need(c.env.reward_scale > 0, "env.reward_scale", "> 0")
         need(c.env.action_map in ("env", "thrust_linear"), "env.action_map", "env, thrust_linear")
         need(c.env.obs_norm_steps >= 1, "env.obs_norm_steps", "integer >= 1")
         need(c.env.obs_std_floor > 0, "env.obs_std_floor", "> 0")
@@ -296,12 +333,9 @@ class TrainConfig:
         need(t.heading_tolerance <= math.radians(c.env.box_heading0) <= math.pi, "env.box_heading0",
              f"[{math.degrees(t.heading_tolerance):.1f}, 180] deg")
         need(c.env.box_speed0 >= t.speed_tolerance, "env.box_speed0", f">= {t.speed_tolerance} m/s (the env's)")
-        for name, env_value, unit in (("train_box_position", t.position_tolerance, "m"),
-                                      ("train_box_heading", math.degrees(t.heading_tolerance), "deg"),
-                                      ("train_box_speed", t.speed_tolerance, "m/s")):
-            value = getattr(c.env, name)
-            need(isinstance(value, (int, float)) and (value == 0 or 0 < value <= env_value), f"env.{name}",
-                 f"0 (the env's) or (0, {env_value:g}] {unit} (at most the env's)")
+        value = c.env.train_box_position
+        need(isinstance(value, (int, float)) and (value == 0 or 0 < value <= t.position_tolerance),
+             "env.train_box_position", f"0 (the env's) or (0, {t.position_tolerance:g}] m (at most the env's)")
         need(isinstance(c.env.train_dwell_steps, int) and c.env.train_dwell_steps >= 0, "env.train_dwell_steps",
              "integer >= 0 (0 = off)")
         need(c.logging.eval_every_frames >= 1, "logging.eval_every_frames", "integer >= 1")
@@ -320,8 +354,13 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        """Strict: an unknown group or field is a ValueError naming the allowed ones."""
-        return _from_dict(cls, data, "config")
+        """Strict: an unknown group or field is a ValueError naming the allowed ones.
+
+        Also reads a run's saved config: its ``resolved`` section (what ran, written by
+        ``agents.train``) is dropped, and removed fields (``RETIRED``) load at their neutral value."""
+        if isinstance(data, dict) and "resolved" in data:
+            data = {k: v for k, v in data.items() if k != "resolved"}
+        return _from_dict(cls, _drop_retired(data), "config")
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2) + "\n"
@@ -358,11 +397,16 @@ class TrainConfig:
 
 
 def quick_config() -> TrainConfig:
-    """A few thousand frames end to end (CI smoke test, ``--quick``)."""
+    """A few thousand frames end to end (CI smoke test, ``--quick``): the default recipe,
+    smaller and shorter. Its frame schedules are scaled down so that failure replay and
+    slip starts switch on after the second batch (1024 of 2048 frames), as they do at
+    1.5 M of 6 M frames in the recipe."""
     c = TrainConfig()
-    c.env.num_envs = 8
+    c.env.num_envs = 8  # 2 near starts, 1 replay, 4 slip starts, 1 from the env's sampler
     c.env.kwargs = {"max_episode_steps": 200}
     c.env.obs_norm_steps = 16
+    for name in ("curriculum_frames", "replay_after_frames", "slip_after_frames"):
+        setattr(c.env, name, 1024)
     c.collector.frames_per_batch = 512
     c.collector.total_frames = 2048
     c.optim.epochs = 2
@@ -372,6 +416,32 @@ def quick_config() -> TrainConfig:
     c.logging.progress_bar = False
     c.checkpoint.every_frames = 1024
     return c
+
+
+# Fields removed from the config, with the neutral value they had when off: saved configs
+# (the shipped agents/trained/config.json, old runs' checkpoints) still hold them. No
+# documented run set them otherwise (results/ppo/README.md), so any other value is an
+# error rather than a silently different recipe.
+RETIRED = {"env": {"reward_scale": 1.0, "train_box_heading": 0.0, "train_box_speed": 0.0}}
+
+
+def _drop_retired(data):
+    if not isinstance(data, dict):
+        return data
+    out = dict(data)
+    for group, fields in RETIRED.items():
+        sub = out.get(group)
+        if not isinstance(sub, dict):
+            continue
+        sub = dict(sub)
+        for name, neutral in fields.items():
+            if name in sub:
+                value = sub.pop(name)
+                if isinstance(value, bool) or value != neutral:
+                    raise ValueError(f"config {group}.{name} = {value!r}: this option was removed; "
+                                     f"only its neutral value {neutral!r} still loads")
+        out[group] = sub
+    return out
 
 
 def _get(cfg, dotted: str):
@@ -401,6 +471,12 @@ def _from_dict(cls, data, where: str):
 
 
 def _coerce(tp, value, where: str):
+    if typing.get_origin(tp) is typing.Literal:  # e.g. "auto", true, false: type and value must match
+        allowed = typing.get_args(tp)
+        if not any(type(value) is type(a) and value == a for a in allowed):
+            names = ", ".join(json.dumps(a) for a in allowed)
+            raise ValueError(f"{where} must be one of {names}, got {value!r}")
+        return value
     if tp is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{where} must be true or false, got {value!r}")

@@ -5,16 +5,21 @@ Pipeline (all TorchRL): ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
 then frozen; saved with the policy), StepCounter, RewardSum] → ``Collector`` →
 ``GAE`` once per batch → ``ClipPPOLoss`` over shuffled minibatches, Adam.
 
-Threads (2 cores, STACK.md): ``OMP_WAIT_POLICY=PASSIVE`` is set before torch is
-imported (``agents/__init__``); ``collector.threads`` (1) torch threads while
-collecting, ``optim.threads`` (2) while optimising.
+Threads: ``OMP_WAIT_POLICY=PASSIVE`` is set before torch is imported
+(``agents/__init__``: on shared cores torch's busy-waiting threads collapse);
+``collector.threads`` (1) torch threads while collecting, ``optim.threads`` (default:
+the cores this process may use) while optimising. bf16 autocast of the learner
+(``optim.autocast_bf16``) is resolved once per run by ``resolve_autocast_bf16``.
+
+The defaults (``agents.config``) are the shipped policy's recipe (run s7-h-seed43).
 
 Usage::
 
     python -m agents.train [--quick] [--config FILE.json] [--out RUN_DIR] [group.field=value ...]
     python -m agents.train --resume RUN_DIR [--checkpoint FILE] [collector.total_frames=N]
 
-Run dir: ``config.json`` (resolved), ``provenance.json``, ``progress.csv``,
+Run dir: ``config.json`` (resolved; its ``resolved`` section holds what the run chose
+at start, e.g. whether bf16 autocast ran), ``provenance.json``, ``progress.csv``,
 ``tb/`` (TensorBoard), ``checkpoints/``, ``eval_starts.json``, ``policy.pt``
 (latest evaluated), ``best_policy.pt``, ``curve.png``.
 """
@@ -47,6 +52,70 @@ CSV_FIELDS = ["batch", "frames", "wall_s", "fps", "collect_s", "optim_s", "eval_
               "train_return", "train_success", "train_crash", "train_timeout", "loss_objective", "loss_critic",
               "loss_entropy", "clip_fraction", "kl_approx", "action_std", "lr", "max_start_distance",
               "eval_success", "eval_crash", "eval_timeout", "eval_return", "eval_length"]
+
+
+# CPU flags of native bf16 matmuls (oneDNN uses them under autocast); without them torch
+# emulates bf16 and the learner is ~10x slower (an AVX2 EPYC: 588 vs 6166 frames/s).
+NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+def cpu_bf16_capabilities() -> dict:
+    """{"name", "isa", "native", "flags"}: the CPU's name, torch's vector ISA (e.g. "AVX2"),
+    whether it runs bf16 matmuls natively, and which NATIVE_BF16_FLAGS it has.
+
+    From torch's own query (``torch.cpu.get_capabilities``), else /proc/cpuinfo."""
+    caps = getattr(torch.cpu, "get_capabilities", None)
+    if caps is not None:
+        c = caps()
+        name = str(c.get("cpu_name", ""))
+        flags = {f for f in NATIVE_BF16_FLAGS if c.get(f, False)}
+    else:  # older torch: the kernel's flags (same names)
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            text = ""
+        name, flags = cpuinfo_bf16_flags(text)
+    try:
+        isa = torch.backends.cpu.get_cpu_capability()
+    except AttributeError:
+        isa = "unknown ISA"
+    import platform
+
+    return {"name": name or platform.processor() or "unknown", "isa": isa, "native": bool(flags),
+            "flags": sorted(flags)}
+
+
+def cpuinfo_bf16_flags(text: str) -> tuple[str, set[str]]:
+    """(model name, NATIVE_BF16_FLAGS present) from /proc/cpuinfo's text (first CPU's lines)."""
+    name, flags = "", None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and not name:
+            name = value.strip()
+        elif key.strip() == "flags" and flags is None:
+            flags = set(value.split()) & set(NATIVE_BF16_FLAGS)
+    return name, flags or set()
+
+
+def resolve_autocast_bf16(requested, caps: dict | None = None) -> tuple[bool, str]:
+    """(bf16 autocast on?, one log line saying which and why) for optim.autocast_bf16 =
+    "auto" (on only with native bf16), True (forced; the line warns without native bf16),
+    False. ``caps``: ``cpu_bf16_capabilities()`` unless given."""
+    if not any(type(requested) is type(v) and requested == v for v in ("auto", True, False)):
+        raise ValueError(f'optim.autocast_bf16 = {requested!r} is invalid; allowed: "auto", true, false')
+    if requested is False:
+        return False, "bf16 autocast: off (optim.autocast_bf16=false); fp32 learner"
+    caps = cpu_bf16_capabilities() if caps is None else caps
+    cpu = f"CPU {caps['name']}"
+    if caps["native"]:
+        why = f"{cpu} has native bf16: {', '.join(caps['flags'])}"
+        how = "auto" if requested == "auto" else "true"
+        return True, f"bf16 autocast: on (optim.autocast_bf16={how}; {why}); bf16 learner matmuls"
+    lacks = f"{cpu} has no native bf16: {caps['isa']} only, no {' / '.join(NATIVE_BF16_FLAGS)}"
+    if requested == "auto":
+        return False, f"bf16 autocast: off (optim.autocast_bf16=auto; {lacks}); fp32 learner"
+    return True, (f"bf16 autocast: on, forced by optim.autocast_bf16=true; WARNING: {lacks}, so bf16 is "
+                  "emulated and the learner runs ~10x slower (optim.autocast_bf16=auto: fp32 here)")
 
 
 def seed_everything(seed: int) -> None:
@@ -177,7 +246,7 @@ class Trainer:
                  command: str | None = None):
         from tensordict.nn import set_composite_lp_aggregate
         from torchrl.collectors import Collector
-        from torchrl.envs import Compose, ObservationNorm, RewardScaling, RewardSum, StepCounter, TransformedEnv
+        from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv
         from torchrl.objectives import ClipPPOLoss
         from torchrl.objectives.value import GAE
 
@@ -189,6 +258,11 @@ class Trainer:
         set_composite_lp_aggregate(False).set()
         torch.distributions.Distribution.set_default_validate_args(False)  # TanhNormal.log_prob (STACK.md)
         self.cfg, self.run_dir, self.command = cfg, Path(run_dir), command
+        # Once per run (a resumed run resolves again, on the machine it resumes on).
+        self.autocast_bf16, line = resolve_autocast_bf16(cfg.optim.autocast_bf16)
+        print(line, file=sys.stderr, flush=True)
+        self.resolved = {"optim.autocast_bf16": {"requested": cfg.optim.autocast_bf16, "used": self.autocast_bf16,
+                                                 "why": line}}
         torch.set_num_threads(cfg.collector.threads)
         seed_everything(cfg.seed)
 
@@ -201,7 +275,7 @@ class Trainer:
             self.base_env.set_dwell(cfg.env.train_dwell_steps, training_dwell_box(cfg.env))
         self.base_env.set_seed(cfg.seed)
         self.obs_norm = ObservationNorm(in_keys=["observation"], standard_normal=True)
-        # RewardSum first: logged returns are the env's raw reward (before shaping/scaling);
+        # RewardSum first: logged returns are the env's raw reward (before shaping);
         # DockingShaping before ObservationNorm: it reads raw observations.
         transforms = [RewardSum()]
         shaping = ShapingParams(**cfg.env.shaping)
@@ -213,8 +287,6 @@ class Trainer:
             from .torchrl_env import ActionMap
 
             transforms.append(ActionMap(cfg.env.action_map))
-        if cfg.env.reward_scale != 1.0:
-            transforms.append(RewardScaling(loc=0.0, scale=cfg.env.reward_scale))
         self.env = TransformedEnv(self.base_env, Compose(*transforms))
         warm = None
         if resume_payload is None and cfg.checkpoint.init_policy:
@@ -322,7 +394,7 @@ class Trainer:
         for _ in range(cfg.optim.epochs):
             perm = torch.randperm(n)
             for idx in perm.split(cfg.optim.minibatch_size):
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.optim.autocast_bf16):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast_bf16):
                     out = self.loss(data[idx])
                 total = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out.keys():
@@ -360,6 +432,10 @@ class Trainer:
                 "train_crash": float((outcome == 2).float().mean()),
                 "train_timeout": float((outcome == 3).float().mean())}
 
+    def saved_config(self) -> dict:
+        """The run's config as requested, plus ``resolved``: what was chosen at start."""
+        return {**self.cfg.to_dict(), "resolved": self.resolved}
+
     def payload(self, episodes_cut: bool) -> dict:
         return {"config": self.cfg.to_dict(), "frames": self.frames, "batches": self.batches,
                 "wall_s": self.wall_prev + (time.perf_counter() - self._t0),
@@ -376,7 +452,7 @@ class Trainer:
 
         vec_cfg = dataclasses.asdict(self.base_env.vec.config)
         save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=self.cfg.env.env_id,
-                    env_config=vec_cfg, train_config=self.cfg.to_dict(), frames=self.frames,
+                    env_config=vec_cfg, train_config=self.saved_config(), frames=self.frames,
                     git_revision=git_revision(), evaluation=evaluation, command=self.command,
                     symlog=self.cfg.env.obs_symlog, action_map=self.cfg.env.action_map)
 
@@ -571,13 +647,13 @@ def main(argv: list[str] | None = None) -> int:
         if (run_dir / "checkpoints").exists() and ckpt_lib.list_checkpoints(run_dir):
             raise SystemExit(f"{run_dir} already holds checkpoints; use --resume {run_dir} or another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json(run_dir / "config.json", cfg.to_dict())
-    prov = provenance(["dockbench", "train", *(sys.argv[1:] if argv is None else argv)],
-                      torch_threads={"collect": cfg.collector.threads, "optimise": cfg.optim.threads},
-                      omp_wait_policy=os.environ.get("OMP_WAIT_POLICY"))
-    write_json(run_dir / ("provenance_resume.json" if payload else "provenance.json"), prov)
     trainer = Trainer(cfg, run_dir, payload, command=command)
     try:
+        write_json(run_dir / "config.json", trainer.saved_config())
+        prov = provenance(["dockbench", "train", *(sys.argv[1:] if argv is None else argv)],
+                          torch_threads={"collect": cfg.collector.threads, "optimise": cfg.optim.threads},
+                          autocast_bf16=trainer.autocast_bf16, omp_wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+        write_json(run_dir / ("provenance_resume.json" if payload else "provenance.json"), prov)
         result = trainer.run(resumed=payload is not None)
     finally:
         trainer.close()

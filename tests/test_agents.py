@@ -93,6 +93,111 @@ def test_config_roundtrip_and_errors(tmp_path):
         TrainConfig.from_dict({"env": {"num_envs": "many"}})
 
 
+SHIPPED_CONFIG = os.path.join(os.path.dirname(__file__), "..", "agents", "trained", "config.json")
+# Fields where plain `dockbench train` legitimately differs from the shipped run's config.json:
+# the run's seed (the recipe was run with seed 43 only), its thread count (two runs shared 2
+# cores), its bf16 request (true on the CPU it ran on; the default "auto" picks per CPU) and
+# the progress bar (display only). Every other field must be the recipe's.
+NOT_RECIPE = {"seed": 43, "optim.threads": 1, "optim.autocast_bf16": True, "logging.progress_bar": False}
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and prefix.count(".") < 1 and k in TrainConfig().to_dict():
+            out.update(_flat(v, f"{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def test_defaults_are_the_shipped_recipe():
+    """Loading the shipped agents/trained/config.json gives the defaults, apart from NOT_RECIPE."""
+    shipped = TrainConfig.load(SHIPPED_CONFIG)
+    a, b = _flat(TrainConfig().to_dict()), _flat(shipped.to_dict())
+    assert a.keys() == b.keys()
+    assert {k: b[k] for k in NOT_RECIPE} == NOT_RECIPE
+    recipe = {k: v for k, v in b.items() if k not in NOT_RECIPE}
+    assert {k: v for k, v in a.items() if k not in NOT_RECIPE} == recipe
+    assert len(recipe) > 50  # the comparison covers the recipe's fields, not an empty set
+    assert (TrainConfig().seed, TrainConfig().optim.autocast_bf16, TrainConfig().logging.progress_bar) == (0, "auto", True)
+    # Nothing in the file was silently dropped but the removed options, each at its neutral value.
+    from agents.config import RETIRED
+
+    raw = _flat(json.loads(open(SHIPPED_CONFIG).read()))
+    retired = {f"{g}.{k}": v for g, fields in RETIRED.items() for k, v in fields.items()}
+    assert set(raw) - set(a) == set(retired) and all(raw[k] == v for k, v in retired.items())
+    # Plain `dockbench train` and `--config agents/trained/config.json` resolve to the same recipe.
+    from agents.train import resolve_config
+
+    assert resolve_config(False, SHIPPED_CONFIG) == shipped
+    assert resolve_config(False, None, [f"{k}={json.dumps(v)}" for k, v in NOT_RECIPE.items()]) == shipped
+
+
+def test_removed_options_load_only_at_their_neutral_value():
+    c = TrainConfig.from_dict({"env": {"reward_scale": 1.0, "train_box_heading": 0, "train_box_speed": 0.0}})
+    assert c == TrainConfig()
+    for name, bad in (("reward_scale", 2.0), ("train_box_heading", 5.0), ("train_box_speed", 0.3)):
+        with pytest.raises(ValueError, match=f"env.{name} = {bad}: this option was removed; only its neutral"):
+            TrainConfig.from_dict({"env": {name: bad}})
+        with pytest.raises(ValueError, match="unknown field"):
+            TrainConfig().override([f"env.{name}={bad}"])
+
+
+def test_autocast_bf16_is_auto_true_or_false():
+    """Old configs' true/false still load; "auto" is the default; anything else names the allowed values."""
+    for v in ("auto", True, False):
+        c = TrainConfig.from_dict({"optim": {"autocast_bf16": v}})
+        assert c.optim.autocast_bf16 is v or c.optim.autocast_bf16 == v == "auto"
+        assert TrainConfig.from_dict(c.to_dict()) == c
+    assert TrainConfig().override(["optim.autocast_bf16=true"]).optim.autocast_bf16 is True
+    assert TrainConfig().override(["optim.autocast_bf16=auto"]).optim.autocast_bf16 == "auto"
+    for bad in ("yes", 1, 0, "True", None):
+        with pytest.raises(ValueError, match='optim.autocast_bf16 must be one of "auto", true, false'):
+            TrainConfig.from_dict({"optim": {"autocast_bf16": bad}})
+    c = TrainConfig()
+    c.optim.autocast_bf16 = 1  # set in code, not loaded: validate() catches it
+    with pytest.raises(ValueError, match='optim.autocast_bf16 = 1 is invalid; allowed: "auto", true, false'):
+        c.validate()
+    # A run's saved config.json carries a "resolved" section (what ran); loading it drops that.
+    saved = {**TrainConfig().to_dict(), "resolved": {"optim.autocast_bf16": {"requested": "auto", "used": False}}}
+    assert TrainConfig.from_dict(saved) == TrainConfig()
+
+
+def test_optim_threads_default_follows_the_machine(monkeypatch):
+    import agents.config as config
+
+    monkeypatch.setattr(config.os, "sched_getaffinity", lambda pid: {0, 2, 5}, raising=False)
+    assert TrainConfig().optim.threads == 3
+    monkeypatch.delattr(config.os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(config.os, "cpu_count", lambda: None)
+    assert TrainConfig().optim.threads == 1
+
+
+def test_quick_config_is_the_recipe_smaller_and_shorter():
+    """--quick differs from the defaults only in size and length, with the frame schedules scaled
+    so that failure replay and slip starts switch on inside its 2048 frames."""
+    from agents.train import apply_start_schedule
+
+    q, d = _flat(quick_config().to_dict()), _flat(TrainConfig().to_dict())
+    assert {k for k in q if q[k] != d[k]} == {
+        "env.num_envs", "env.kwargs", "env.obs_norm_steps", "env.curriculum_frames", "env.replay_after_frames",
+        "env.slip_after_frames", "collector.frames_per_batch", "collector.total_frames", "optim.epochs",
+        "optim.minibatch_size", "logging.eval_every_frames", "logging.eval_episodes", "logging.progress_bar",
+        "checkpoint.every_frames"}
+    c = quick_config()
+
+    class Recorder:
+        def __getattr__(self, name):
+            return lambda *args: calls.setdefault(name, args)
+    for frames, switched_on in ((512, False), (1024, True)):
+        calls = {}
+        apply_start_schedule(c, Recorder(), frames)
+        assert ("set_replay_starts" in calls) is switched_on and ("set_slip_starts" in calls) is switched_on
+    assert calls["set_slip_starts"][0].tolist() == [False] * 3 + [True] * 4 + [False]
+    assert calls["set_replay_starts"][0].tolist() == [False, False, True] + [False] * 5
+
+
 def _random_actor_and_norm(seed: int):
     torch.manual_seed(seed)
     actor = make_actor(64, init_log_std=-1.0)
@@ -576,11 +681,12 @@ def test_tighter_training_box_docks_only_inside_it():
     from agents.torchrl_env import AsvDockingTorchEnv
 
     cfg = TrainConfig()
-    cfg.env.train_box_position, cfg.env.train_box_heading, cfg.env.train_box_speed = 1.5, 5.0, 0.3
+    cfg.env.train_box_position, cfg.env.train_dwell_steps = 1.5, 0
     tight = training_task(cfg.env)
-    assert tight == {**cfg.env.task, "position_tolerance": 1.5, "heading_tolerance": math.radians(5.0),
-                     "speed_tolerance": 0.3}
-    assert "position_tolerance" not in cfg.env.task and training_task(TrainConfig().env) == TrainConfig().env.task
+    assert tight == {**cfg.env.task, "position_tolerance": 1.5}
+    cfg.env.train_box_position = 0.0
+    assert "position_tolerance" not in cfg.env.task and training_task(cfg.env) == cfg.env.task
+    cfg.env.train_box_position = 1.5
     starts = [[-2.0, 0.0, 0.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
     outcomes = {}
     for name, task in (("env", cfg.env.task), ("train", tight)):
@@ -592,10 +698,10 @@ def test_tighter_training_box_docks_only_inside_it():
     assert outcomes["env"].tolist() == [[1], [1]]  # both inside the env's 3 m box
     assert outcomes["train"].tolist() == [[0], [1]]  # 2 m is outside the 1.5 m training box
     cfg.validate()
-    for name, bad in (("train_box_position", 3.5), ("train_box_heading", 12.0), ("train_box_speed", -0.1)):
+    for bad in (3.5, -0.1):
         c = TrainConfig()
-        setattr(c.env, name, bad)
-        with pytest.raises(ValueError, match=f"env.{name}.*at most the env's"):
+        c.env.train_box_position = bad
+        with pytest.raises(ValueError, match="env.train_box_position.*at most the env's"):
             c.validate()
 
 
@@ -606,7 +712,7 @@ def test_dwell_docking_needs_consecutive_steps_in_the_box():
     from agents.torchrl_env import AsvDockingTorchEnv
 
     cfg = TrainConfig()
-    cfg.env.train_dwell_steps = 3
+    cfg.env.train_dwell_steps, cfg.env.train_box_position = 3, 0.0  # the env's 3 m box
     task = training_task(cfg.env)
     assert task["position_tolerance"] == 1e-6
     assert training_dwell_box(cfg.env) == pytest.approx((3.0, math.radians(10.0), 0.5))

@@ -1,4 +1,5 @@
-"""End-to-end PPO training (--quick), exact resume from a periodic checkpoint, resume after SIGTERM."""
+"""End-to-end PPO training (--quick), exact resume from a periodic checkpoint, resume after SIGTERM,
+bf16 autocast resolution."""
 
 import os
 
@@ -16,7 +17,7 @@ import torch  # noqa: E402
 
 from agents import checkpoint as ckpt_lib  # noqa: E402
 from agents import train  # noqa: E402
-from agents.config import quick_config  # noqa: E402
+from agents.config import TrainConfig, quick_config  # noqa: E402
 from agents.policy import load_policy  # noqa: E402
 
 QUICK = ["optim.threads=1", "logging.tensorboard=false"]  # 1 thread: bitwise-reproducible matmuls in CI
@@ -40,8 +41,11 @@ def quick_run(tmp_path_factory):
 
 def test_quick_training_end_to_end(quick_run):
     cfg = json.loads((quick_run / "config.json").read_text())
-    expected = quick_config().override(QUICK).to_dict()
-    assert cfg == expected  # resolved config saved with the run
+    used, why = train.resolve_autocast_bf16("auto")  # this machine's answer
+    expected = {**quick_config().override(QUICK).to_dict(),
+                "resolved": {"optim.autocast_bf16": {"requested": "auto", "used": used, "why": why}}}
+    assert cfg == expected  # resolved config saved with the run, with what "auto" chose
+    assert TrainConfig.load(quick_run / "config.json") == quick_config().override(QUICK)  # and it reloads
     rows = _rows(quick_run)
     assert [int(r["frames"]) for r in rows] == [512, 1024, 1536, 2048]
     assert all(float(r["fps"]) > 0 for r in rows)
@@ -161,8 +165,8 @@ def test_warm_start_from_a_policy_file(quick_run, tmp_path):
     assert after.info["frames"] == 2560
     for k, v in first.module.state_dict().items():  # one warm-up batch: the actor and normaliser are untouched
         assert torch.equal(v, after.module.state_dict()[k]), k
-    cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "env.obs_symlog=true"])
-    with pytest.raises(ValueError, match="obs_symlog = False, the config has True"):
+    cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "env.obs_symlog=false"])
+    with pytest.raises(ValueError, match="obs_symlog = True, the config has False"):
         train.load_init_policy(cfg)
     cfg = quick_config().override([*QUICK, f"checkpoint.init_policy={src}", "collector.total_frames=2048"])
     with pytest.raises(ValueError, match="not fewer than collector.total_frames"):
@@ -186,21 +190,23 @@ def test_quick_training_with_state_dependent_std(tmp_path):
 
 def test_fixed_observation_locations_reach_the_policy_file(tmp_path):
     """env.obs_loc_fixed pins ObservationNorm's loc for the named features (the others stay
-    rollout means), obs_scale_max caps their scale, and the shipped policy applies exactly
-    tanh(mlp(symlog((o - loc) / scale)))."""
+    rollout means), obs_scale_max caps their scale, and the policy file applies exactly
+    thrust_linear(tanh(mlp(symlog((o - loc) / scale)))) (the recipe's action map)."""
+    from agents.models import thrust_linear
+
     run = tmp_path / "locfixed"
-    over = [*QUICK, "collector.total_frames=1024", "env.obs_symlog=true",
-            'env.obs_loc_fixed={"x_tilde": 0.0, "y_tilde": 0.0, "d_o": 1.5}',
-            'env.obs_scale_max={"x_tilde": 5.0, "y_tilde": 5.0, "d_o": 5.0}']
+    # Overrides merge into the recipe's dicts (7 features pinned at 0, 5 scales capped).
+    over = [*QUICK, "collector.total_frames=1024", 'env.obs_loc_fixed={"d_o": 1.5}', 'env.obs_scale_max={"x_tilde": 4.0}']
     assert train.main(["--quick", "--out", str(run), *over]) == 0
     policy = load_policy(run / "policy.pt")
     loc, scale = policy.module.loc, policy.module.scale
-    assert loc[0] == 0.0 and loc[1] == 0.0 and loc[7] == 1.5
-    assert loc[2] != 0.0 and loc[3] != 0.0  # ψ̃ and u: the random rollout's means, not pinned
-    assert scale[0] == 5.0 and scale[1] == 5.0 and scale[7] == 5.0
+    assert loc[:6].tolist() == [0.0] * 6 and loc[7] == 1.5
+    assert loc[8] != 0.0  # ψ̃_o: the random rollout's mean, not pinned
+    assert scale[0] == 4.0 and scale[1] == 5.0 and scale[7] == 5.0 and scale[2] == 0.5
+    assert 0 < scale[3] <= 0.5  # u: capped at 0.5 m/s (its rollout std may be smaller)
     obs = torch.tensor([[1.0, -2.0, 0.1, 0.3, 0.0, 0.0, 0.0, 7.2, 0.5], [300.0, 50.0, -2.0, 2.0, 0.1, 0.01, 0.0, 80.0, -1.0]])
     z = (obs - loc) / scale
-    expected = policy.module.mlp(torch.sign(z) * torch.log1p(z.abs())).tanh()
+    expected = thrust_linear(policy.module.mlp(torch.sign(z) * torch.log1p(z.abs())).tanh())
     assert torch.allclose(torch.from_numpy(policy(obs.numpy())), expected, atol=1e-6)
 
 
@@ -211,3 +217,76 @@ def test_fixed_observation_locations_reach_the_policy_file(tmp_path):
 def test_bad_observation_normalisation_overrides_are_rejected(bad, match):
     with pytest.raises(ValueError, match=match):
         quick_config().override([bad]).validate()
+
+
+NATIVE = {"name": "Test Xeon", "isa": "AVX512", "native": True, "flags": ["amx_bf16", "avx512_bf16"]}
+AVX2 = {"name": "Test EPYC", "isa": "AVX2", "native": False, "flags": []}
+
+
+@pytest.mark.parametrize("requested, caps, used, words", [
+    ("auto", NATIVE, True, ["on", "Test Xeon has native bf16: amx_bf16, avx512_bf16"]),
+    ("auto", AVX2, False, ["off", "Test EPYC has no native bf16: AVX2 only", "fp32 learner"]),
+    (True, NATIVE, True, ["on (optim.autocast_bf16=true"]),
+    (True, AVX2, True, ["forced", "WARNING", "emulated", "~10x slower"]),
+    (False, NATIVE, False, ["off (optim.autocast_bf16=false)"]),
+    (False, AVX2, False, ["off (optim.autocast_bf16=false)"]),
+])
+def test_autocast_bf16_resolution(monkeypatch, requested, caps, used, words):
+    """"auto" follows the CPU's native bf16 support, true forces it (warning without), false never;
+    one line says which and why. The CPU query is monkeypatched, so both CPUs are tested anywhere."""
+    monkeypatch.setattr(train, "cpu_bf16_capabilities", lambda: caps)
+    got, line = train.resolve_autocast_bf16(requested)
+    assert got is used and line.startswith("bf16 autocast: ")
+    for w in words:
+        assert w in line
+    assert ("WARNING" in line) == (requested is True and not caps["native"])
+    with pytest.raises(ValueError, match='allowed: "auto", true, false'):
+        train.resolve_autocast_bf16("yes")
+
+
+def test_cpu_bf16_query_uses_torch_or_proc_cpuinfo(monkeypatch):
+    """torch's capability query decides when it exists; else /proc/cpuinfo's avx512_bf16 / amx_bf16 flags."""
+    caps = train.cpu_bf16_capabilities()
+    assert caps["native"] == bool(caps["flags"]) and set(caps["flags"]) <= set(train.NATIVE_BF16_FLAGS)
+    fake = {"cpu_name": "Fake", "avx512_bf16": False, "amx_bf16": True}
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: fake, raising=False)
+    assert train.cpu_bf16_capabilities()["native"] and train.cpu_bf16_capabilities()["flags"] == ["amx_bf16"]
+    fake["amx_bf16"] = False
+    assert not train.cpu_bf16_capabilities()["native"]
+    text = ("processor\t: 0\nmodel name\t: Some Xeon\nflags\t\t: fpu avx2 avx512f avx512_bf16 amx_tile\n\n"
+            "processor\t: 1\nmodel name\t: Some Xeon\nflags\t\t: fpu avx2\n")
+    assert train.cpuinfo_bf16_flags(text) == ("Some Xeon", {"avx512_bf16"})
+    assert train.cpuinfo_bf16_flags("model name : AMD EPYC\nflags : fpu avx2 fma\n") == ("AMD EPYC", set())
+    monkeypatch.delattr(torch.cpu, "get_capabilities")
+    if os.path.exists("/proc/cpuinfo"):  # the fallback reads this machine's flags
+        name, flags = train.cpuinfo_bf16_flags(open("/proc/cpuinfo").read())
+        got = train.cpu_bf16_capabilities()
+        assert got["flags"] == sorted(flags) and (not name or got["name"] == name)
+
+
+def test_resolved_bf16_reaches_the_learner_and_the_saved_config(tmp_path, monkeypatch):
+    """On a (monkeypatched) native-bf16 CPU, "auto" turns autocast on in the learner, and the run's
+    config.json and policy file record both the request ("auto") and what ran (true)."""
+    monkeypatch.setattr(train, "cpu_bf16_capabilities", lambda: NATIVE)
+    seen = []
+    real = torch.autocast
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("enabled"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "autocast", spy)
+    run = tmp_path / "bf16"
+    assert train.main(["--quick", "--out", str(run), *QUICK, "collector.total_frames=512"]) == 0
+    assert seen and all(e is True for e in seen)  # every minibatch of the learner ran under bf16 autocast
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["optim"]["autocast_bf16"] == "auto"
+    assert cfg["resolved"]["optim.autocast_bf16"]["used"] is True
+    assert "native bf16" in cfg["resolved"]["optim.autocast_bf16"]["why"]
+    assert load_policy(run / "policy.pt").info["config"]["resolved"] == cfg["resolved"]
+    monkeypatch.setattr(train, "cpu_bf16_capabilities", lambda: AVX2)
+    seen.clear()
+    run2 = tmp_path / "fp32"
+    assert train.main(["--quick", "--out", str(run2), *QUICK, "collector.total_frames=512"]) == 0
+    assert seen and not any(seen)
+    assert json.loads((run2 / "config.json").read_text())["resolved"]["optim.autocast_bf16"]["used"] is False

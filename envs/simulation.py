@@ -191,7 +191,10 @@ class HarbourSimulation:
         states = np.asarray(states, dtype=np.float64).reshape(len(hulls), 6)
         d = self.data
         x, y, psi, u, v, r = states.T
-        c, s = np.cos(psi), np.sin(psi)
+        # the C library's cos/sin, as the compiled step uses: numpy's SIMD versions differ
+        # between CPUs (AVX2, AVX-512) in the last bit, and so would every trajectory after it
+        c = np.array([math.cos(p) for p in psi])
+        s = np.array([math.sin(p) for p in psi])
         qa, da = self.qpos_adr[hulls], self.dof_adr[hulls]
         d.qpos[qa[:, 0]], d.qpos[qa[:, 1]], d.qpos[qa[:, 2]] = x, y, psi
         d.qvel[da[:, 0]], d.qvel[da[:, 1]], d.qvel[da[:, 2]] = c * u - s * v, s * u + c * v, r
@@ -219,7 +222,8 @@ class HarbourSimulation:
         d = self.data
         psi = d.qpos[self.qpos_adr[:, 2]]
         qv = d.qvel[self.dof_adr]
-        c, s = np.cos(psi), np.sin(psi)
+        c = np.array([math.cos(p) for p in psi])  # the C library's, as in set_state
+        s = np.array([math.sin(p) for p in psi])
         return np.stack([c * qv[:, 0] + s * qv[:, 1], -s * qv[:, 0] + c * qv[:, 1], qv[:, 2]], axis=1)
 
     def thruster_state(self) -> np.ndarray:

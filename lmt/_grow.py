@@ -52,6 +52,18 @@ PIVOT_RTOL = 1e-11
 _JIT = dict(cache=True, nogil=True, fastmath={"contract"})
 
 
+def wsum(w, A):
+    """Σ_i w_i A_i over the rows of A (n,) or (n, m), in row order.
+
+    Not ``w @ A``: BLAS picks its kernel, and with it the order of the sum, by CPU
+    (AVX2, AVX-512), so the same data would give a fit that differs in the last bits from
+    one machine to another. An elementwise product reduced over axis 0 adds the rows one
+    after another on every CPU."""
+    w = np.asarray(w, dtype=np.float64)
+    A = np.asarray(A, dtype=np.float64)
+    return np.add.reduce(w * A if A.ndim == 1 else w[:, None] * A, axis=0)
+
+
 def stats_layout(d: int, k: int):
     """(off, PL, P): segment offsets (q,), logical length, padded length."""
     q = d + 1
@@ -660,7 +672,7 @@ class Grower:
 
         lo = D[:, :d].min(axis=0)
         hi = D[:, :d].max(axis=0)
-        yc = (w @ D[:, d:d + k]) / W
+        yc = wsum(w, D[:, d:d + k]) / W
         add_node(0, n, 0, 0, lo, hi, yc, W, self.max_leaves > 1, np.inf, None, None)
         candidates = [0] if split[0] is not None else []
         n_leaves = 1
@@ -709,7 +721,7 @@ def split_table(D, d, k, lo, hi, thr, ridge, x_scale, min_weight):
                x_scale=x_scale, group_feats=[np.arange(d)], group_ends=[np.inf],
                group_of=np.zeros(d, dtype=np.int64), rng=None)
     w = D[:, d + k]
-    yc = (w @ D[:, d:d + k]) / w.sum()
+    yc = wsum(w, D[:, d:d + k]) / w.sum()
     feats = np.arange(d, dtype=np.int64)[hi > lo]
     full = np.ascontiguousarray(thr, dtype=np.float64)
     sse = g.evaluate(0, D.shape[0], lo, hi, yc, feats, full)[0]

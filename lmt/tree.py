@@ -292,11 +292,11 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         keep = w > 0
         Xp, Yp, wp = (X, Y, w) if keep.all() else (X[keep], Y[keep], w[keep])
         W = wp.sum()
-        x_mean = (wp @ Xp) / W
-        x_var = (wp @ (Xp - x_mean) ** 2) / W
+        x_mean = _grow.wsum(wp, Xp) / W
+        x_var = _grow.wsum(wp, (Xp - x_mean) ** 2) / W
         x_scale = np.sqrt(x_var)
         x_scale[~np.isfinite(x_scale) | (x_scale <= 0)] = 1.0
-        y_off = (wp @ Yp) / W
+        y_off = _grow.wsum(wp, Yp) / W
         y_scale = self._output_scales(Yp, wp, y_off, W, k)
         self.x_mean_, self.x_scale_ = x_mean, x_scale
         self.y_offset_, self.y_scale_ = y_off, y_scale
@@ -337,7 +337,7 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
     def _output_scales(self, Y, w, off, W, k):
         os_ = self.output_scale
         if os_ == "std" and isinstance(os_, str):
-            s = np.sqrt((w @ (Y - off) ** 2) / W)
+            s = np.sqrt(_grow.wsum(w, (Y - off) ** 2) / W)
         elif os_ == "range" and isinstance(os_, str):
             s = Y.max(axis=0) - Y.min(axis=0)
         elif os_ is None:
@@ -393,10 +393,10 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
             W = s[0]
             mz = s[1:d + 1] / W
             my = s[q:q + k] / W
-            b_local = my - mz @ beta
+            b_local = my - _grow.wsum(mz, beta)  # not BLAS: the same bits on every CPU
             slope = beta * gx[:, None]  # per unit of x, scaled y
             coef[li] = (slope * y_scale[None, :]).T
-            icpt[li] = (b_local + yc - cx @ slope) * y_scale + y_off
+            icpt[li] = (b_local + yc - _grow.wsum(cx, slope)) * y_scale + y_off
         self.coef_ = coef
         self.intercept_ = icpt
         self._finish()

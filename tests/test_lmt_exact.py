@@ -218,3 +218,18 @@ def test_collinear_and_constant_features_with_zero_ridge():
     assert np.all(tree.coef_[:, :, 1] == 0)  # 2 x0 + 1 depends on x0: dropped
     assert np.all(tree.coef_[:, :, 2] == 0)  # constant
     assert np.abs(tree.predict(X) - Y).mean() < 0.05
+
+
+def test_weighted_sums_add_rows_in_order_not_by_blas():
+    """The fit's means and scales are Σ w_i a_i in row order (the same bits on every CPU),
+    checked against a plain loop; BLAS's ``w @ A`` sums in a CPU-dependent order."""
+    from lmt._grow import wsum
+
+    rng = np.random.default_rng(0)
+    w, A = rng.random(3001), rng.normal(size=(3001, 7)) * 1e3
+    acc = np.zeros(7)
+    for i in range(len(w)):
+        acc = acc + w[i] * A[i]
+    np.testing.assert_array_equal(wsum(w, A), acc)
+    np.testing.assert_allclose(wsum(w, A), w @ A, rtol=1e-12)
+    np.testing.assert_array_equal(wsum(w, A[:, 2]), np.add.reduce(w * A[:, 2]))

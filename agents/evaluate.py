@@ -82,14 +82,21 @@ class Evaluator:
             returns.extend(ret.tolist())
             lengths.extend(length.tolist())
             finals.extend(np.round(final, 4).tolist())
+        from bench import stats  # lazily, as bench._results: agents does not need bench to import
+
         outcomes_arr = np.array(outcomes)
         n = len(outcomes)
         rates = {f"{o}_rate": float(np.mean(outcomes_arr == o)) for o in OUTCOMES}
+        # 95 % Wilson interval of each rate, [lo, hi]
+        ci = {o: list(stats.wilson(int(np.sum(outcomes_arr == o)), n)) if n else None for o in OUTCOMES}
         return {
             "episodes": n,
             "success_rate": rates["docked_rate"],
             "crash_rate": rates["crashed_rate"],
             "timeout_rate": rates["timeout_rate"],
+            "success_ci": ci["docked"],
+            "crash_ci": ci["crashed"],
+            "timeout_ci": ci["timeout"],
             "mean_return": float(np.mean(returns)),
             "mean_length": float(np.mean(lengths)),
             "wall_s": time.perf_counter() - t0,

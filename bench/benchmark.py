@@ -13,6 +13,10 @@
    policy's trajectories beside the paper's numbers, the same on the tree's own
    trajectories, docked / crashed / timeout rates, the crash gap beside the paper's
    ≈ +3 points, the paired outcome table, and the goals of SPEC §5 with PASS / FAIL.
+   Every rate, gap and MAE carries its 95 % interval (``bench.stats``: Wilson for rates,
+   Newcombe's paired interval for the gaps, an episode bootstrap for the MAE); a goal
+   PASSes only when the whole interval meets it, FAILs only when the whole interval
+   misses it, and is "within noise" otherwise.
 
 Budget: at most 15 minutes on the 2-core development machine (the timings of each stage
 are written into the report). ``--quick`` is a seconds-long smoke run (tiny data,
@@ -68,24 +72,46 @@ def _teacher_tag(policy: str) -> str:
     return f"{Path(policy).stem}_{digest}"
 
 
+def _verdict(ci, goal: float, margin: str, below: bool = True) -> str:
+    """PASS when the whole interval ``ci`` meets the goal, "FAIL by ``margin``" (the point estimate's)
+    when the whole interval misses it, "within noise" otherwise."""
+    v = scores_lib.verdict(ci, goal, below)
+    if v == "met":
+        return "PASS"
+    if v == "not met":
+        return f"FAIL by {margin}" if margin else "FAIL"
+    return "within noise (the 95 % interval spans the goal)"
+
+
 def goals_md(sc: dict) -> str:
-    """SPEC §5's goals for this run, PASS / FAIL with the margin."""
+    """SPEC §5's goals for this run with their 95 % intervals: PASS only when the whole interval meets
+    the goal, FAIL (with the margin of the point estimate) only when the whole interval misses it."""
     from bench._results import markdown_table
 
     fid = sc["policy_trajectories"]
     worst = fid["max_mae_pct"]
+    worst_ci = fid.get("max_mae_pct_ci")
     gap = sc["crash_gap_points"]
+    gap_ci = sc.get("crash_gap_ci_points")
     pol = sc["policy"]
+    dock_ci, crash_ci = pol.get("docked_ci"), pol.get("crashed_ci")
+    worst_txt = f"{worst:.2f} %" + (f" [{worst_ci[0]:.2f}, {worst_ci[1]:.2f}]" if worst_ci else "")
+    # both parts must hold: PASS when both intervals do, FAIL when either interval misses, else noise
+    parts = [scores_lib.verdict(dock_ci, 0.95, below=False), scores_lib.verdict(crash_ci, 0.02)]
+    pol_verdict = ("PASS" if parts == ["met", "met"] else "FAIL" if "not met" in parts
+                   else "within noise (a 95 % interval spans the goal)")
     rows = [
-        ["MAE per output, % of range (max over outputs)", "7.6-9.3 %", "≤ 4 %", f"{worst:.2f} %",
-         "PASS" if worst <= 4.0 else f"FAIL by {worst - 4.0:.2f} points"],
-        ["crash rate, tree − policy", f"≈ +{PAPER_CRASH_GAP:.0f} points", "≤ +1 point", f"{gap:+.1f} points",
-         "PASS" if gap <= 1.0 else f"FAIL by {gap - 1.0:.1f} points"],
+        ["MAE per output, % of range (max over outputs)", "7.6-9.3 %", "≤ 4 %", worst_txt,
+         _verdict(worst_ci, 4.0, f"{worst - 4.0:.2f} points")],
+        ["crash rate, tree − policy", f"≈ +{PAPER_CRASH_GAP:.0f} points", "≤ +1 point",
+         scores_lib.gap_text(gap, gap_ci), _verdict(gap_ci, 1.0, f"{gap - 1.0:.1f} points")],
         ["policy docking success", "not stated", "≥ 95 %, crashes ≤ 2 %",
-         f"{100 * pol['docked_rate']:.1f} %, crashes {100 * pol['crashed_rate']:.1f} %",
-         "PASS" if pol["docked_rate"] >= 0.95 and pol["crashed_rate"] <= 0.02 else "FAIL"],
+         f"{scores_lib.pct(pol['docked_rate'], dock_ci)}, crashes {scores_lib.pct(pol['crashed_rate'], crash_ci)}",
+         pol_verdict],
     ]
-    return markdown_table(["what", "paper", "goal", "ours", "verdict"], rows)
+    return (markdown_table(["what", "paper", "goal", "ours (95 % interval)", "verdict"], rows)
+            + "\n\nIntervals: MAE, bootstrap over episodes; crash gap, Newcombe's paired interval on the same "
+              f"starts (McNemar p = {sc.get('crash_gap_mcnemar_p', float('nan')):.3g}); rates, Wilson.")
 
 
 def _rel(path) -> str:

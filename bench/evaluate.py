@@ -538,10 +538,12 @@ def main(argv: list[str] | None = None) -> int:
         from bench._results import markdown_table, write_atomic, write_json
 
         write_json(out / "scores.json", result)
+        # rates with their 95 % Wilson interval (outcome_rates' "<outcome>_ci", also in scores.json)
         md = (f"# {env_id}: policy on {len(starts)} starts\n\n"
               + markdown_table(["docked", "crashed", "timeout", "mean steps"],
-                               [[f"{100 * rates[o + '_rate']:.1f} %" for o in scores_lib.OUTCOMES]
+                               [[scores_lib.pct(rates[o + "_rate"], rates[o + "_ci"]) for o in scores_lib.OUTCOMES]
                                 + [f"{rates['mean_steps']:.0f}"]])
+              + "\n\nRates with their 95 % Wilson interval in brackets."
               + f"\n\nRegenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).\n")
         write_atomic(out / "scores.md", md)
         print(md)

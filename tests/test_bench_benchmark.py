@@ -52,8 +52,49 @@ def test_quick_benchmark_writes_table_i_beside_the_paper(quick):
     assert saved["crash_gap_points"] == pytest.approx(gap)
     assert f"{saved['crash_gap_points']:+.1f} points" in md
     worst = saved["policy_trajectories"]["max_mae_pct"]
-    assert f"{worst:.2f} %" in md and ("PASS" if worst <= 4 else "FAIL by") in md
+    lo, hi = saved["policy_trajectories"]["max_mae_pct_ci"]
+    assert lo <= worst <= hi
+    mae_row = next(line for line in md.splitlines() if line.startswith("| MAE per output"))
+    assert f"{worst:.2f} % [{lo:.2f}, {hi:.2f}]" in mae_row
+    assert ("PASS" if hi <= 4 else "FAIL by" if lo > 4 else "within noise") in mae_row
+    glo, ghi = saved["crash_gap_ci_points"]
+    assert glo <= saved["crash_gap_points"] <= ghi and f"[{glo:+.1f}, {ghi:+.1f}]" in md
+    for who in ("policy", "tree"):
+        for o in scores.OUTCOMES:
+            clo, chi = saved[who][f"{o}_ci"]
+            assert clo <= saved[who][f"{o}_rate"] <= chi
+            assert f"{100 * saved[who][f'{o}_rate']:.1f} % [{100 * clo:.1f}, {100 * chi:.1f}]" in md
     assert saved["info"]["tree"]["n_leaves"] <= 8
+
+
+def _goal_scores(gap, gap_ci, worst=3.0, worst_ci=(2.5, 3.5), docked=(0.99, [0.982, 0.995]),
+                 crashed=(0.01, [0.005, 0.018])):
+    return {"policy_trajectories": {"max_mae_pct": worst, "max_mae_pct_ci": list(worst_ci)},
+            "crash_gap_points": gap, "crash_gap_ci_points": list(gap_ci), "crash_gap_mcnemar_p": 0.5,
+            "policy": {"docked_rate": docked[0], "docked_ci": docked[1], "crashed_rate": crashed[0],
+                       "crashed_ci": crashed[1]}}
+
+
+def _verdicts(md):
+    return [line.rsplit(" | ", 1)[1].rstrip(" |") for line in md.splitlines()[2:5]]
+
+
+@pytest.mark.parametrize("gap, ci, want", [
+    (0.2, (-0.6, 0.9), "PASS"), (0.7, (-0.3, 1.8), "within noise"), (2.5, (1.2, 3.9), "FAIL by 1.5 points"),
+    (1.0, (0.0, 1.0), "PASS"),
+])
+def test_a_goal_passes_only_when_the_whole_interval_meets_it(gap, ci, want):
+    md = bm.goals_md(_goal_scores(gap, ci))
+    assert _verdicts(md)[1].startswith(want)
+    assert _verdicts(md)[0] == "PASS" and _verdicts(md)[2] == "PASS"
+    md = bm.goals_md(_goal_scores(0.0, (-1, 0.5), worst=3.8, worst_ci=(3.2, 4.4),
+                                  docked=(0.96, [0.947, 0.97]), crashed=(0.01, [0.005, 0.018])))
+    mae, _, pol = _verdicts(md)
+    assert mae.startswith("within noise") and pol.startswith("within noise")
+    md = bm.goals_md(_goal_scores(0.0, (-1, 0.5), worst=5.0, worst_ci=(4.1, 5.9),
+                                  docked=(0.99, [0.98, 0.995]), crashed=(0.03, [0.021, 0.043])))
+    mae, _, pol = _verdicts(md)
+    assert mae == "FAIL by 1.00 points" and pol == "FAIL"
 
 
 def test_quick_benchmark_scores_agree_with_a_rescoring_of_its_tree(quick):

@@ -16,12 +16,26 @@ Axes: ``max_leaves`` × ``max_depth`` × ``min_samples_leaf`` × ``rounds`` × `
 Each cell records fidelity (per-output MAE in kN / deg and % of range, steps < cut),
 outcome rates and gaps, fit time, leaf count and depth range, latency (median
 ``predict_explain_one`` per state, and ``predict_explain`` on 4096 states ÷ 4096), git
-revision, seed. ``cells.csv`` holds one row per finished cell and is rewritten
-atomically after every cell (a cell is in the file complete or not at all); only the
-main process writes it. A rerun of the same matrix skips the cells already in it, so a
-killed matrix resumes where it stopped; cells in flight at the kill are recomputed, none
-is recorded twice. The fixed part of the spec (teacher, starts, distillation config) must
-match on resume; axes may grow.
+revision, seed, and 95 % intervals (``bench.stats``): ``*_lo`` / ``*_hi`` columns for the
+Wilson interval of each crash and docking rate, Newcombe's paired interval of the crash
+and docking gaps (with the exact McNemar p, ``*_gap_p``), and the episode-bootstrap
+interval of each MAE % and of the max over outputs. ``cells.csv`` holds one row per
+finished cell and is rewritten atomically after every cell (a cell is in the file
+complete or not at all); only the main process writes it, and it writes the cell's
+per-start outcome codes (``outcomes/<cell>.npz``: tree and policy outcome of each start)
+just before the row, so cells can be compared start by start without simulating again.
+Rows of an older ``cells.csv`` without the interval columns load as they are (blanks).
+A rerun of the same matrix skips the cells already in it, so a killed matrix resumes
+where it stopped; cells in flight at the kill are recomputed, none is recorded twice.
+The fixed part of the spec (teacher, starts, distillation config) must match on resume;
+axes may grow.
+
+``summary.md``: one row per cell (seed), then one row per setting aggregated over its
+seeds: the mean and a 95 % t-interval across seeds of the max MAE % and the crash gap,
+and which settings are statistically tied with the best one (lowest mean crash gap):
+tied when Newcombe's paired interval of the crash-rate difference to the best, over the
+(seed, start) pairs both ran, contains 0. ``dockbench matrix --name N --compare A B``
+prints that paired test for two cells from the stored outcomes, running nothing.
 
 Backends: local spawn processes (``--workers``, default 2 = this machine's cores;
 1 runs in this process) or ``--backend ray`` (the ``ray`` extra, ``pip install -e '.[ray]'``):
@@ -37,8 +51,9 @@ CLI (``dockbench matrix``): ``--name N --policy P|scripted --leaves 32,64 --dept
 none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--rules
 failed,all] [--n 1000] [--cut 800] [--set key=value ...]`` (``--set`` keys are
 ``DistillConfig`` fields, ``tree.<arg>`` for the collection tree; ``env_kwargs`` also
-apply to the evaluation env). Output: ``results/matrix/<name>/{cells.csv, summary.md,
-spec.json, *.png}``.
+apply to the evaluation env). Seeds default to 0, 1, 2: three distillations per setting,
+so the summary can say how much a setting's result moves with the seed. Output:
+``results/matrix/<name>/{cells.csv, summary.md, spec.json, outcomes/, *.png}``.
 """
 
 from __future__ import annotations
@@ -73,7 +88,7 @@ class MatrixSpec:
     name: str
     policy: str = "scripted"
     envs: list = dataclasses.field(default_factory=lambda: ["AsvDocking-v0"])
-    seeds: list = dataclasses.field(default_factory=lambda: [0])
+    seeds: list = dataclasses.field(default_factory=lambda: [0, 1, 2])  # ≥ 3: a spread across seeds
     rules: list = dataclasses.field(default_factory=lambda: ["failed"])
     rounds: list = dataclasses.field(default_factory=lambda: [0])
     max_leaves: list = dataclasses.field(default_factory=lambda: [681])
@@ -149,6 +164,31 @@ def cell_id(c: dict) -> str:
 
 def data_dir(out: Path, env_id: str, seed: int, rule: str) -> Path:
     return out / "data" / f"{env_id}_s{int(seed)}_{rule}"
+
+
+def outcomes_path(out: Path, cell: str) -> Path:
+    """Where a cell's per-start outcome codes are stored (``|`` is not a portable file-name character)."""
+    return Path(out) / "outcomes" / (cell.replace("|", "__") + ".npz")
+
+
+def write_outcomes(out: Path, cell: str, data: dict) -> None:
+    """Atomically write a cell's outcomes: ``tree`` and ``policy`` (n,) int8 codes, ``starts_sha256``."""
+    from bench._results import write_atomic
+
+    buf = io.BytesIO()
+    np.savez(buf, cell=np.array(cell), tree=np.asarray(data["tree"], dtype=np.int8),
+             policy=np.asarray(data["policy"], dtype=np.int8), starts_sha256=np.array(data["starts_sha256"]))
+    write_atomic(outcomes_path(out, cell), buf.getvalue())
+
+
+def read_outcomes(out: Path, cell: str) -> dict | None:
+    """A cell's stored outcomes, or None when it has none (a cell recorded before they were stored)."""
+    p = outcomes_path(out, cell)
+    if not p.exists():
+        return None
+    with np.load(p) as z:
+        return {"cell": str(z["cell"]), "tree": z["tree"], "policy": z["policy"],
+                "starts_sha256": str(z["starts_sha256"])}
 
 
 # ----------------------------------------------------------------------------- shared work
@@ -265,7 +305,7 @@ def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
                         "min_samples_leaf": cell["min_samples_leaf"]}, seed=cell["seed"])
     ctl = ev.TreeController(tree)
     ro_p = ev.relabel(ev.Rollouts.load(out / f"policy_{env_id}.npz"), ctl, "tree")
-    starts, kw, _ = eval_setting(spec, env_id)
+    starts, kw, sinfo = eval_setting(spec, env_id)
     ro_t = ev.run(env_id, starts, ctl, pol, batch=spec.batch, env_kwargs=kw, drive_name="tree",
                   beside_name="policy")
     sc = scores_lib.score(ro_p, ro_t, cut=spec.cut)
@@ -287,10 +327,27 @@ def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
             row[f"{who}_{o}_rate"] = sc[who][f"{o}_rate"]
     row["crash_gap_points"] = round(sc["crash_gap_points"], 3)
     row["dock_gap_points"] = round(sc["dock_gap_points"], 3)
+    # 95 % intervals, as lo / hi columns after the point columns (older files lack them: read as blank)
+    for who in ("policy", "tree"):
+        for o in ("crashed", "docked"):
+            row[f"{who}_{o}_rate_lo"], row[f"{who}_{o}_rate_hi"] = map(_r, sc[who][f"{o}_ci"])
+    for gap in ("crash", "dock"):
+        row[f"{gap}_gap_lo"], row[f"{gap}_gap_hi"] = (round(v, 3) for v in sc[f"{gap}_gap_ci_points"])
+        row[f"{gap}_gap_p"] = _r(sc[f"{gap}_gap_mcnemar_p"])
+    for where, tag in (("policy_trajectories", "pol"), ("tree_trajectories", "tree")):
+        f = sc[where]
+        ci = f.get("max_mae_pct_ci") or [None, None]
+        row[f"{tag}_max_mae_pct_lo"], row[f"{tag}_max_mae_pct_hi"] = _r(ci[0]), _r(ci[1])
+    for name in scores_lib.OUTPUTS:  # Table I's outputs, on the policy's trajectories
+        ci = sc["policy_trajectories"][name].get("mae_pct_ci") or [None, None]
+        row[f"pol_mae_pct_{name}_lo"], row[f"pol_mae_pct_{name}_hi"] = _r(ci[0]), _r(ci[1])
     row.update({k: round(v, 4) for k, v in latency(tree, ro_p.obs).items()})
     row["git_revision"] = git_revision()
     row["policy"] = spec.policy
     row["cell_s"] = round(time.perf_counter() - t0, 2)
+    # Not a CSV column: the recording process writes it to outcomes/<cell>.npz (only it writes files).
+    row["_outcomes"] = {"tree": ro_t.outcome.astype(np.int8).tolist(),
+                        "policy": ro_p.outcome.astype(np.int8).tolist(), "starts_sha256": sinfo["starts_sha256"]}
     return row
 
 
@@ -327,7 +384,117 @@ def _num(v, default=float("nan")):
         return default
 
 
-def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict) -> str:
+def _ci(r: dict, key: str, fmt: str = ".2f", scale: float = 1.0) -> str:
+    """"[lo, hi]" from a row's ``key_lo`` / ``key_hi`` columns; blank where they are missing (older rows)."""
+    lo, hi = _num(r.get(f"{key}_lo")), _num(r.get(f"{key}_hi"))
+    if math.isnan(lo) or math.isnan(hi):
+        return ""
+    return f"[{scale * lo:{fmt}}, {scale * hi:{fmt}}]"
+
+
+def setting_id(r: dict) -> str:
+    """A cell's id without its seed: the setting its seeds repeat."""
+    return "|".join(part for part in r["cell"].split("|") if not (part.startswith("s") and part[1:].isdigit()))
+
+
+def compare_cells(out: Path, cell_a: str, cell_b: str, level: float = 0.95) -> dict:
+    """Paired test of two recorded cells, tree A − tree B, from their stored per-start outcomes.
+
+    ValueError naming the known cells where one is not in ``cells.csv``, and saying why
+    where a cell has no stored outcomes or the two were not run from the same starts.
+    """
+    from bench import stats
+    from envs.task import OUTCOME_NAMES
+
+    out = Path(out)
+    known = [r["cell"] for r in read_cells(out / "cells.csv")]
+    for c in (cell_a, cell_b):
+        if c not in known:
+            raise ValueError(f"unknown cell {c!r} in {out / 'cells.csv'}; known cells: "
+                             + (", ".join(known) if known else "none (no cell recorded yet)"))
+    oa, ob = read_outcomes(out, cell_a), read_outcomes(out, cell_b)
+    for c, o in ((cell_a, oa), (cell_b, ob)):
+        if o is None:
+            raise ValueError(f"cell {c!r} has no stored per-start outcomes ({outcomes_path(out, c)}): it was "
+                             "recorded before they were stored; remove its row from cells.csv and rerun the matrix")
+    if oa["starts_sha256"] != ob["starts_sha256"] or len(oa["tree"]) != len(ob["tree"]):
+        raise ValueError(f"cells {cell_a!r} and {cell_b!r} were not run from the same starts: no paired comparison")
+    names = np.array(OUTCOME_NAMES)
+    return {"a": cell_a, "b": cell_b, **stats.compare_outcomes(names[oa["tree"]], names[ob["tree"]], level)}
+
+
+def compare_md(res: dict) -> str:
+    """The paired comparison of two cells as text (points = percentage points)."""
+    lines = [f"A = {res['a']}", f"B = {res['b']}", f"{res['n']} starts, the same for both; differences A − B, "
+             "95 % Newcombe paired interval, exact McNemar test on the starts where they differ:"]
+    for o, label in (("crashed", "crash rate"), ("docked", "docking rate")):
+        d = res[o]
+        lines.append(f"  {label}: A {100 * d['rate_x']:.1f} %, B {100 * d['rate_y']:.1f} %, A − B "
+                     f"{100 * d['diff']:+.1f} points [{100 * d['ci'][0]:+.1f}, {100 * d['ci'][1]:+.1f}], McNemar "
+                     f"p = {d['p_mcnemar']:.3g} ({d['discordant'][0]} starts only A, {d['discordant'][1]} only B)"
+                     + ("; tied (the interval contains 0)" if d["ci"][0] <= 0 <= d["ci"][1] else ""))
+    return "\n".join(lines)
+
+
+def _pooled_crash_tie(out: Path, a: list[dict], b: list[dict]) -> str:
+    """"tied" / "" (worse) / "n/a": A's crash rate against B's over the seeds both ran, start by start.
+
+    Each seed's trees ran from the same starts, so (seed, start) pairs are the paired units.
+    Two single cells are paired start by start whatever their seeds.
+    """
+    from bench import stats
+    from envs.task import OUTCOME_NAMES
+
+    crashed = OUTCOME_NAMES.index("crashed")
+    by_seed = {str(r["seed"]): r["cell"] for r in b}
+    single = len(a) == len(b) == 1
+    xa, xb = [], []
+    for r in a:
+        other = b[0]["cell"] if single else by_seed.get(str(r["seed"]))
+        if other is None:
+            continue
+        oa, ob = read_outcomes(out, r["cell"]), read_outcomes(out, other)
+        if oa is None or ob is None or oa["starts_sha256"] != ob["starts_sha256"]:
+            return "n/a"
+        xa.append(oa["tree"] == crashed)
+        xb.append(ob["tree"] == crashed)
+    if not xa:
+        return "n/a"
+    lo, hi = stats.paired_rate_difference(np.concatenate(xa), np.concatenate(xb))["ci"]
+    return "tied" if lo <= 0 <= hi else ""
+
+
+def _ties(out: Path | None, groups: dict) -> dict:
+    """{key: "best" / "tied" / "" / "n/a"} per env: each group against the group of lowest mean crash gap."""
+    marks = {}
+    by_env: dict = {}
+    for key, g in groups.items():
+        by_env.setdefault(g[0]["env_id"], []).append(key)
+    for keys in by_env.values():
+        best = min(keys, key=lambda k: (np.mean([_num(r["crash_gap_points"]) for r in groups[k]]),
+                                        np.mean([_num(r["pol_max_mae_pct"]) for r in groups[k]])))
+        for k in keys:
+            marks[k] = "best" if k == best else ("n/a" if out is None else _pooled_crash_tie(out, groups[k],
+                                                                                             groups[best]))
+    return marks
+
+
+def _mean_ci(values: list[float], fmt: str) -> str:
+    from bench import stats
+
+    vals = [v for v in values if not math.isnan(v)]
+    if not vals:
+        return ""
+    m, lo, hi = stats.t_interval(vals)
+    return f"{m:{fmt}} [n/a: 1 seed]" if lo is None else f"{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
+
+
+def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None = None) -> str:
+    """The matrix as markdown: per-cell rows, then per-setting rows over seeds, with intervals and ties.
+
+    ``out``: the matrix folder, for the stored per-start outcomes the tie marks need
+    (without it, or for cells recorded before outcomes were stored, ties read "n/a").
+    """
     from bench._results import markdown_table
 
     # max_depth is "none" (unlimited: sorts last) or an int, from memory or as CSV text
@@ -335,33 +502,63 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict) -> str:
                                        _num(r["min_samples_leaf"]),
                                        _num(r["rounds"]), _num(r["seed"]), r["rule"]))
     order = [scores_lib.OUTPUTS[j] for j in scores_lib.PAPER_ORDER]
+    cell_ties = _ties(out, {r["cell"]: [r] for r in rows})  # every cell against the best cell, any seed
     header = ["env", "seed", "rule", "rounds", "max leaves", "max depth", "min leaf", "leaves", "depth", "fit s",
-              *(f"{scores_lib.LABELS[o].split()[0]} %" for o in order), "max %", "tree-traj max %",
-              "policy crash %", "tree crash %", "gap pts", "µs one", "µs batch"]
+              *(f"{scores_lib.LABELS[o].split()[0]} %" for o in order), "max %", "max % 95 % CI", "tree-traj max %",
+              "policy crash %", "tree crash %", "tree crash 95 % CI", "gap pts", "gap 95 % CI", "McNemar p",
+              "crash vs best", "µs one", "µs batch"]
     body = []
     for r in rows:
+        p_val = _num(r.get("crash_gap_p"))
         body.append([r["env_id"], r["seed"], r["rule"], r["rounds"], r["max_leaves"], r["max_depth"],
                      r["min_samples_leaf"], r["n_leaves"], f"{r['depth_min']}-{r['depth_max']}",
                      f"{_num(r['fit_wall_s']):.2f}", *(f"{_num(r[f'pol_mae_pct_{o}']):.2f}" for o in order),
-                     f"{_num(r['pol_max_mae_pct']):.2f}", f"{_num(r['tree_max_mae_pct']):.2f}",
+                     f"{_num(r['pol_max_mae_pct']):.2f}", _ci(r, "pol_max_mae_pct"),
+                     f"{_num(r['tree_max_mae_pct']):.2f}",
                      f"{100 * _num(r['policy_crashed_rate']):.1f}", f"{100 * _num(r['tree_crashed_rate']):.1f}",
-                     f"{_num(r['crash_gap_points']):+.1f}", f"{_num(r['latency_one_us']):.2f}",
-                     f"{_num(r['latency_batch_us']):.3f}"])
+                     _ci(r, "tree_crashed_rate", ".1f", 100.0), f"{_num(r['crash_gap_points']):+.1f}",
+                     _ci(r, "crash_gap", "+.1f"), "" if math.isnan(p_val) else f"{p_val:.3g}",
+                     cell_ties[r["cell"]], f"{_num(r['latency_one_us']):.2f}", f"{_num(r['latency_batch_us']):.3f}"])
     parts = [f"# Matrix {spec.name}", "",
              f"{len(rows)} cells; teacher {spec.policy}; {spec.n} fixed starts per env; fidelity on steps < "
              f"{spec.cut}: MAE in % of range on the policy's trajectories (Table I), max over outputs; "
-             "gap = tree crash rate − policy crash rate (points).", ""]
+             "gap = tree crash rate − policy crash rate (points). Intervals are 95 %: max MAE, bootstrap over "
+             "episodes; crash rate, Wilson; gap, Newcombe's paired interval on the same starts (with the exact "
+             "McNemar p). \"crash vs best\": the cell with the lowest crash gap of its env is \"best\"; a cell is "
+             "\"tied\" when the paired interval of its tree's crash rate minus the best's, start by start, contains "
+             "0 (blank: worse than the best beyond noise; n/a: no stored per-start outcomes).", ""]
     small = [r for r in rows if _num(r["n_leaves"]) <= 681]
     if small:
         best = min(small, key=lambda r: _num(r["pol_max_mae_pct"], float("inf")))
         parts += [f"Best cell with ≤ 681 leaves (lowest max MAE %): `{best['cell']}`: max MAE "
-                  f"{_num(best['pol_max_mae_pct']):.2f} % (goal ≤ 4 %, paper 7.6-9.3 %), crash gap "
-                  f"{_num(best['crash_gap_points']):+.1f} points (goal ≤ +1, paper ≈ +3).", ""]
+                  f"{_num(best['pol_max_mae_pct']):.2f} % {_ci(best, 'pol_max_mae_pct')} (goal ≤ 4 %, paper "
+                  f"7.6-9.3 %), crash gap {_num(best['crash_gap_points']):+.1f} points "
+                  f"{_ci(best, 'crash_gap', '+.1f')} (goal ≤ +1, paper ≈ +3).", ""]
         safe = min(small, key=lambda r: (_num(r["crash_gap_points"], float("inf")),
                                          _num(r["pol_max_mae_pct"], float("inf"))))
         parts += [f"Best cell with ≤ 681 leaves (lowest crash gap): `{safe['cell']}`: crash gap "
-                  f"{_num(safe['crash_gap_points']):+.1f} points, max MAE {_num(safe['pol_max_mae_pct']):.2f} %.", ""]
-    parts += [markdown_table(header, body), "",
+                  f"{_num(safe['crash_gap_points']):+.1f} points {_ci(safe, 'crash_gap', '+.1f')}, max MAE "
+                  f"{_num(safe['pol_max_mae_pct']):.2f} %.", ""]
+    parts += ["## Cells", "", markdown_table(header, body), ""]
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(setting_id(r), []).append(r)
+    set_ties = _ties(out, groups)
+    agg = []
+    for key, g in groups.items():  # the setting as columns: its id's "|" would split a markdown cell
+        r0 = g[0]
+        agg.append([r0["env_id"], r0["rule"], r0["rounds"], r0["max_leaves"], r0["max_depth"], r0["min_samples_leaf"],
+                    len(g), f"{np.mean([_num(r['n_leaves']) for r in g]):.0f}",
+                    _mean_ci([_num(r["pol_max_mae_pct"]) for r in g], ".2f"),
+                    _mean_ci([_num(r["crash_gap_points"]) for r in g], "+.2f"),
+                    f"{100 * np.mean([_num(r['tree_crashed_rate']) for r in g]):.1f}", set_ties[key]])
+    parts += ["## Settings over seeds", "",
+              "Mean over a setting's seeds with a 95 % t-interval across seeds (n/a with one seed). \"crash vs "
+              "best\": against the setting of lowest mean crash gap in its env, Newcombe's paired interval of the "
+              "tree crash-rate difference over the (seed, start) pairs both ran; \"tied\" when it contains 0.", "",
+              markdown_table(["env", "rule", "rounds", "max leaves", "max depth", "min leaf", "seeds", "leaves (mean)",
+                              "max MAE % (95 % CI over seeds)", "crash gap pts (95 % CI over seeds)",
+                              "tree crash % (mean)", "crash vs best"], agg), "",
               f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""]
     return "\n".join(parts)
 
@@ -555,8 +752,11 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     spec_d = dataclasses.asdict(spec)
 
     def record(row: dict) -> None:
+        outcomes = row.pop("_outcomes", None)
         if row["cell"] in {r["cell"] for r in rows}:
             return
+        if outcomes is not None:  # before the row: a cell in cells.csv has its outcomes on disk
+            write_outcomes(out, row["cell"], outcomes)
         rows.append(row)
         write_cells(csv_path, rows)
         log(f"cell {row['cell']}: {row['n_leaves']} leaves, max MAE {_num(row['pol_max_mae_pct']):.2f} %, "
@@ -582,7 +782,7 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     rank = {c["cell"]: i for i, c in enumerate(spec.cells())}
     rows.sort(key=lambda r: rank.get(r["cell"], len(rank)))
     write_cells(csv_path, rows)
-    write_atomic(out / "summary.md", summary_md(spec, rows, prov))
+    write_atomic(out / "summary.md", summary_md(spec, rows, prov, out))
     plots(out, rows)
     return rows
 
@@ -629,7 +829,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--address", default=None, help="Ray cluster address (with --backend ray; 'auto' = the "
                    "cluster started by `ray start` here; default: a private local instance)")
     p.add_argument("--root", default=None, help=f"parent directory (default {DEFAULT_DIR})")
+    p.add_argument("--compare", nargs=2, metavar=("CELL_A", "CELL_B"), default=None,
+                   help="print the paired test of two recorded cells (crash and docking rate, A − B, 95 %% interval, "
+                        "McNemar p) from their stored per-start outcomes; runs nothing")
     args = p.parse_args(argv)
+    if args.compare is not None:
+        out = Path(args.root or DEFAULT_DIR) / args.name
+        try:
+            if not (out / "cells.csv").exists():
+                raise ValueError(f"no matrix at {out} (no cells.csv): check --name and --root")
+            print(compare_md(compare_cells(out, *args.compare)))
+        except ValueError as exc:
+            print(f"dockbench matrix: {exc}", file=sys.stderr)
+            return 2
+        return 0
     d = json.loads(Path(args.spec).read_text()) if args.spec else {}
     d["name"] = args.name
     for field, val in (("policy", args.policy), ("envs", args.envs), ("max_leaves", args.leaves),

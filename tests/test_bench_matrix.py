@@ -1,5 +1,6 @@
 """The matrix: a quick 2 × 2 matrix end to end (spawned workers), scores recomputed by hand,
-and a matrix killed after k cells that resumes without duplicate or missing cells."""
+a matrix killed after k cells that resumes without duplicate or missing cells, the interval
+columns and stored per-start outcomes, aggregation over seeds, ties and --compare."""
 
 import os
 
@@ -21,8 +22,9 @@ from bench.distill import fit_on  # noqa: E402
 DISTILL = ['env_kwargs={"max_episode_steps": 60}', "n_random=300", "rollout_starts=3", "starts_per_round=3",
            "heldout_starts=2", "check_starts=0", "cut=50", "batch=8",
            'tree={"max_leaves": 4, "min_samples_leaf": 10}']
+# One seed, explicitly: the default (three seeds) would triple the cells and the data collections.
 QUICK = dict(policy="scripted", max_leaves=[4, 8], rounds=[0, 1], min_samples_leaf=[10], n=4, cut=50, batch=8,
-             distill=DISTILL)
+             distill=DISTILL, seeds=[0])
 
 
 def kill_after(n: int):
@@ -72,7 +74,8 @@ def test_quick_matrix_writes_one_complete_row_per_cell(quick):
     for stem in ("mae", "crash_gap", "fit_time", "depth"):
         assert (out / f"{stem}_vs_leaves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "summary.md").read_text()
-    assert "dockbench matrix --quick-test" in md and md.count("| AsvDocking-v0 |") == 4
+    assert "dockbench matrix --quick-test" in md and len(_table(md, "## Cells")) == 4
+    assert len(_table(md, "## Settings over seeds")) == 4  # one seed: a setting per cell
     assert json.loads((out / "spec.json").read_text())["spec"]["max_leaves"] == [4, 8]
 
 
@@ -164,5 +167,145 @@ def test_summary_sorts_a_mixed_depth_axis(quick):
         for r in on_disk[:1]:
             mixed.append({**r, "max_depth": depth, "cell": f"{r['cell']}-{depth}"})
     md = mx.summary_md(spec, mixed, {"command": "x", "git_revision": "y", "date_utc": "z"})
-    lines = [ln for ln in md.splitlines() if ln.startswith("| AsvDocking-v0 |")]
-    assert [ln.split(" | ")[5] for ln in lines] == ["8", "12", "none"]
+    assert [row[5] for row in _table(md, "## Cells")] == ["8", "12", "none"]
+
+
+PROV = {"command": "x", "git_revision": "y", "date_utc": "z"}
+
+
+def test_default_seeds_are_at_least_three():
+    spec = mx.MatrixSpec(name="x")
+    assert len(spec.seeds) >= 3 and len({c["seed"] for c in spec.cells()}) == len(spec.seeds)
+
+
+def test_cells_carry_intervals_and_their_per_start_outcomes(quick):
+    """Every interval holds its point value; the stored outcomes give the CSV's rates and the gap interval."""
+    from bench import stats
+    from envs.task import OUTCOME_NAMES
+
+    spec, root, rows = quick
+    out = root / "quick"
+    for r in _rows(out / "cells.csv"):
+        for key in ("policy_crashed_rate", "policy_docked_rate", "tree_crashed_rate", "tree_docked_rate",
+                    "crash_gap", "dock_gap", "pol_max_mae_pct", "tree_max_mae_pct",
+                    *(f"pol_mae_pct_{o}" for o in scores.OUTPUTS)):
+            point = float(r[key if key.endswith(("rate", "pct")) or "_pct_" in key else f"{key}_points"])
+            assert float(r[f"{key}_lo"]) - 1e-3 <= point <= float(r[f"{key}_hi"]) + 1e-3, key
+        assert 0 <= float(r["crash_gap_p"]) <= 1
+        o = mx.read_outcomes(out, r["cell"])
+        assert o["cell"] == r["cell"] and len(o["tree"]) == len(o["policy"]) == spec.n
+        names = np.array(OUTCOME_NAMES)
+        for who in ("tree", "policy"):
+            for name in scores.OUTCOMES:
+                assert np.mean(names[o[who]] == name) == pytest.approx(float(r[f"{who}_{name}_rate"]))
+        d = stats.compare_outcomes(names[o["tree"]], names[o["policy"]])["crashed"]
+        assert [round(100 * v, 3) for v in d["ci"]] == pytest.approx([float(r["crash_gap_lo"]),
+                                                                      float(r["crash_gap_hi"])])
+        assert float(r["crash_gap_p"]) == pytest.approx(d["p_mcnemar"], abs=1e-4)
+    md = (out / "summary.md").read_text()
+    assert "## Settings over seeds" in md and md.count("[n/a: 1 seed]") == 2 * 4  # MAE and gap, 4 settings
+    assert md.count(" | best | ") >= 1
+
+
+def test_an_older_cells_csv_without_interval_columns_still_resumes(quick, tmp_path):
+    spec0, root0, _ = quick
+    out = tmp_path / "quick"  # the same name: spec.json is copied with the rest
+    shutil.copytree(root0 / "quick", out)
+    shutil.rmtree(out / "outcomes")
+    old = [{k: v for k, v in r.items() if not k.endswith(("_lo", "_hi", "_p"))} for r in _rows(out / "cells.csv")]
+    mx.write_cells(out / "cells.csv", old)
+    computed = []
+    rows = mx.run_matrix(mx.MatrixSpec(name="quick", **QUICK), root=tmp_path, workers=1, log=None,
+                         on_cell=computed.append)
+    assert computed == [] and len(rows) == 4  # all four resumed, none recomputed
+    md = (out / "summary.md").read_text()
+    cells = _table(md, "## Cells")
+    assert len(cells) == 4 and all(row[16] == "" and row[20] == "" for row in cells)  # blank interval cells
+    assert sum(row[-3] == "n/a" for row in cells) == 3  # no stored outcomes: ties cannot be judged
+    with pytest.raises(ValueError, match="no stored per-start outcomes"):
+        mx.compare_cells(out, rows[0]["cell"], rows[1]["cell"])
+
+
+def _synthetic(tmp_path, template, crashes, seeds, offset=None):
+    """Rows of one setting per entry of ``crashes`` ({leaves: tree crashes out of 100 per seed}), written with
+    outcomes: the tree crashes from start offset[leaves] (default 0) on, k starts; the policy crashes on none."""
+    from envs.task import OUTCOME_NAMES
+
+    crashed, docked = OUTCOME_NAMES.index("crashed"), OUTCOME_NAMES.index("docked")
+    rows = []
+    for j, (leaves, per_seed) in enumerate(crashes.items()):
+        for seed, k in zip(seeds, per_seed):
+            cell = mx.cell_id({**template, "seed": seed, "max_leaves": leaves, "max_depth": None})
+            first = (offset or {}).get(leaves, 0)
+            tree = np.where((np.arange(100) >= first) & (np.arange(100) < first + k), crashed, docked)
+            mx.write_outcomes(tmp_path, cell, {"tree": tree, "policy": np.full(100, docked), "starts_sha256": "h"})
+            rows.append({**template, "cell": cell, "seed": seed, "max_leaves": leaves, "max_depth": "none",
+                         "n_leaves": leaves, "pol_max_mae_pct": 2.0 + j + seed, "tree_max_mae_pct": 3.0,
+                         "tree_crashed_rate": k / 100, "policy_crashed_rate": 0.0, "crash_gap_points": float(k)})
+    return rows
+
+
+def _table(md, heading):
+    section = md.split(heading, 1)[1].split("\n## ", 1)[0]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in section.splitlines()
+            if ln.startswith("| ") and not ln.startswith("| ---")][1:]
+
+
+def test_summary_aggregates_over_seeds_and_marks_ties_with_the_best(quick, tmp_path):
+    spec, root, _ = quick
+    template = {k: v for k, v in _rows(root / "quick" / "cells.csv")[0].items()
+                if k not in ("crash_gap_lo", "crash_gap_hi", "crash_gap_p")}
+    # setting 4 leaves: 10 % crashes on each seed (best); 8: 11-13 % (tied); 16: 40 % (worse); 32: one seed, 11 %
+    # 8 crashes on other starts than 4 (discordant both ways), so 1-3 more crashes a seed are noise
+    rows = _synthetic(tmp_path, template, {4: [10, 10, 10], 8: [11, 12, 13], 16: [40, 40, 40]}, [0, 1, 2],
+                      offset={8: 5})
+    rows += _synthetic(tmp_path, template, {32: [11]}, [0])
+    md = mx.summary_md(spec, rows, PROV, tmp_path)
+    by_leaves = {int(r[3]): r[6:] for r in _table(md, "## Settings over seeds")}
+    assert set(by_leaves) == {4, 8, 16, 32} and by_leaves[8][0] == "3"
+    from bench import stats
+
+    m, lo, hi = stats.t_interval([11.0, 12.0, 13.0])
+    assert by_leaves[8][3] == f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+    m, lo, hi = stats.t_interval([3.0, 4.0, 5.0])  # max MAE 2 + j + seed
+    assert by_leaves[8][2] == f"{m:.2f} [{lo:.2f}, {hi:.2f}]"
+    assert by_leaves[32][2] == "2.00 [n/a: 1 seed]"
+    # 4 leaves: lowest mean gap = best; 8 and 32 (against seed 0 only) within noise; 16 worse
+    assert [by_leaves[k][-1] for k in (4, 8, 16, 32)] == ["best", "tied", "", "tied"]
+    cells = {(int(r[4]), int(r[1])): r for r in _table(md, "## Cells")}
+    assert cells[(8, 0)][-3] == "tied" and cells[(16, 1)][-3] == "" and cells[(4, 0)][-3] == "best"
+    # without the matrix folder the ties cannot be judged
+    assert "n/a" in mx.summary_md(spec, rows, PROV)
+
+
+def test_compare_prints_the_paired_test_from_stored_outcomes(quick, capsys):
+    spec, root, _ = quick
+    out = root / "quick"
+    on_disk = {r["cell"]: r for r in _rows(out / "cells.csv")}
+    a, b = list(on_disk)[:2]
+    stamp = (out / "cells.csv").stat().st_mtime_ns
+    assert mx.main(["--name", "quick", "--root", str(root), "--compare", a, b]) == 0
+    text = capsys.readouterr().out
+    diff = 100 * (float(on_disk[a]["tree_crashed_rate"]) - float(on_disk[b]["tree_crashed_rate"]))
+    assert f"A = {a}" in text and f"crash rate: A {100 * float(on_disk[a]['tree_crashed_rate']):.1f} %" in text
+    assert f"A − B {diff:+.1f} points [" in text and "McNemar p = " in text and "docking rate" in text
+    assert (out / "cells.csv").stat().st_mtime_ns == stamp  # nothing ran, nothing rewritten
+    res = mx.compare_cells(out, a, a)
+    assert res["crashed"]["diff"] == 0 and res["crashed"]["p_mcnemar"] == 1.0
+    assert mx.main(["--name", "quick", "--root", str(root), "--compare", a, "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown cell 'nope'" in err and all(c in err for c in on_disk)
+    assert mx.main(["--name", "missing", "--root", str(root), "--compare", a, b]) == 2
+    assert "no matrix at" in capsys.readouterr().err
+
+
+def test_a_consistent_small_difference_is_not_a_tie(tmp_path, quick):
+    """The same 1-3 extra crashes a seed on top of the best's own crashes (nested): the paired test sees
+    6 discordant starts, all one way, and the setting is worse than the best beyond noise."""
+    spec, root, _ = quick
+    template = _rows(root / "quick" / "cells.csv")[0]
+    rows = _synthetic(tmp_path, template, {4: [10, 10, 10], 8: [11, 12, 13]}, [0, 1, 2])
+    by_leaves = {int(r[3]): r[-1] for r in _table(mx.summary_md(spec, rows, PROV, tmp_path), "## Settings over seeds")}
+    assert by_leaves == {4: "best", 8: ""}
+    with pytest.raises(ValueError, match="unknown cell"):  # not in a cells.csv here: refused by name
+        mx.compare_cells(tmp_path, rows[0]["cell"], rows[3]["cell"])

@@ -59,7 +59,7 @@ def test_cli_ray_backend_starts_a_local_instance_and_matches_the_local_backend(l
     root, local_rows = local
     _share(root / "local", root / "cli")
     assert not ray.is_initialized()
-    args = ["--name", "cli", "--root", str(root), "--leaves", "4,8", "--rounds", "0,1", "--min-samples-leaf", "10",
+    args = ["--name", "cli", "--seeds", "0", "--root", str(root), "--leaves", "4,8", "--rounds", "0,1", "--min-samples-leaf", "10",
             "--n", "4", "--cut", "50", "--batch", "8", *(f"--set={s}" for s in QUICK["distill"]),
             "--backend", "ray", "--workers", "2"]
     assert mx.main(args) == 0

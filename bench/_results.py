@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -14,16 +15,50 @@ from pathlib import Path
 
 
 def git_revision() -> str:
-    """HEAD's hash, with ``+dirty`` when tracked files differ from it."""
+    """HEAD's hash; with ``+dirty.<hash>`` when tracked files differ from it, where <hash>
+    is the first 12 hex digits of the SHA-256 of ``git diff HEAD`` (so a result made from
+    uncommitted code still names the exact code, given the diff)."""
     root = Path(__file__).resolve().parent.parent
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return rev + ("+dirty" if dirty else "")
+        run = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, check=True).stdout
+        rev = run("rev-parse", "HEAD").decode().strip()
+        if not run("status", "--porcelain", "--untracked-files=no").strip():
+            return rev
+        return f"{rev}+dirty.{hashlib.sha256(run('diff', 'HEAD', '--binary')).hexdigest()[:12]}"
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+#: ISA extensions that change which kernels numpy, BLAS, torch and MuJoCo's C library run.
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+
+
+def cpu_info() -> dict:
+    """The CPU a result was made on: model name, the ISA flags of ``ISA_FLAGS`` it has, and
+    numpy's SIMD dispatch level. Timings depend on all of them; exact results should not."""
+    model, flags = platform.processor() or "unknown", set()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key == "model name" and model in ("unknown", "", "x86_64"):
+                    model = value.strip()
+                elif key == "flags":
+                    flags = set(value.split())
+                if model not in ("unknown", "", "x86_64") and flags:
+                    break
+    except OSError:
+        pass
+    out = {"model": model, "isa": [f for f in ISA_FLAGS if f in flags], "machine": platform.machine()}
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as feats
+
+        levels = [lvl for lvl in ("X86_V2", "X86_V3", "X86_V4") if feats.get(lvl)]
+        out["numpy_simd"] = levels[-1] if levels else "baseline"
+    except ImportError:  # another numpy layout: the flags above still tell
+        pass
+    return out
 
 
 def provenance(command: list[str] | None = None, **extra) -> dict:
@@ -40,7 +75,7 @@ def provenance(command: list[str] | None = None, **extra) -> dict:
         "command": " ".join(shlex.quote(c) for c in cmd),
         "git_revision": git_revision(),
         "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "cpu": cpu_info()},
         "versions": versions,
         **extra,
     }

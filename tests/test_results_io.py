@@ -27,3 +27,17 @@ def test_write_atomic_keeps_the_old_file_when_writing_fails(tmp_path):
     with pytest.raises(TypeError):
         write_atomic(path, 12345)  # neither str nor bytes
     assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["keep.txt"]
+
+
+def test_provenance_names_the_cpu_and_the_exact_code():
+    import re
+
+    from bench._results import ISA_FLAGS, cpu_info, git_revision, provenance
+
+    cpu = cpu_info()
+    assert cpu["model"] and set(cpu["isa"]) <= set(ISA_FLAGS)
+    assert ("avx2" in cpu["isa"]) == ("avx2" in open("/proc/cpuinfo").read().split())
+    rev = git_revision()
+    # a clean tree: the commit; a dirty one: the commit and a hash of its diff
+    assert re.fullmatch(r"[0-9a-f]{40}(\+dirty\.[0-9a-f]{12})?", rev), rev
+    assert provenance(["x"])["machine"]["cpu"] == cpu

@@ -28,9 +28,12 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import json
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from bench import evaluate as ev
 from bench import scores as scores_lib
@@ -138,6 +141,7 @@ def report_md(sc: dict, info: dict, prov: dict) -> str:
     ]
     body = scores_lib.to_markdown(sc).split("\n", 1)[1]  # its sections, without its title
     tail = [
+        *([exact_md(sc["exact"])] if "exact" in sc else []),
         "## Time", "",
         f"Distillation {t['distill']:.0f} s, policy run {t['policy_run']:.0f} s, tree run {t['tree_run']:.0f} s, "
         f"total {t['total']:.0f} s (budget 900 s on this machine: "
@@ -145,6 +149,57 @@ def report_md(sc: dict, info: dict, prov: dict) -> str:
         f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", "",
     ]
     return "\n".join(head) + body + "\n" + "\n".join(tail)
+
+
+def exact_record(ro_p, ro_t, tree, prov: dict, previous: Path | None = None) -> dict:
+    """Digests of both runs and the tree, each run's outcomes (one letter a start), the CPU,
+    and how they compare with the record in ``previous`` (the benchmark JSON this run
+    replaces, perhaps made on another CPU): how many of the starts changed outcome."""
+    h = hashlib.sha256()
+    for a in (tree.feature_, tree.threshold_, tree.children_left_, tree.children_right_, tree.coef_,
+              tree.intercept_):
+        h.update(np.ascontiguousarray(a).tobytes())
+    rec = {"cpu": prov["machine"]["cpu"], "git_revision": prov["git_revision"],
+           "policy_run_digest": ro_p.digest(), "tree_run_digest": ro_t.digest(), "tree_digest": h.hexdigest(),
+           "policy_outcomes": ro_p.outcome_string(), "tree_outcomes": ro_t.outcome_string()}
+    old = None
+    if previous is not None and Path(previous).is_file():
+        try:
+            old = json.loads(Path(previous).read_text()).get("exact")
+        except (OSError, ValueError):
+            old = None
+    if old:
+        cmp = {"cpu": old.get("cpu"), "git_revision": old.get("git_revision")}
+        for k in ("policy_run_digest", "tree_run_digest", "tree_digest"):
+            cmp[k.replace("_digest", "_same")] = old.get(k) == rec[k]
+        for who in ("policy", "tree"):
+            a, b = old.get(f"{who}_outcomes", ""), rec[f"{who}_outcomes"]
+            cmp[f"{who}_outcomes_changed"] = (sum(x != y for x, y in zip(a, b)) if len(a) == len(b) else None)
+        rec["previous"] = cmp
+    return rec
+
+
+def exact_md(rec: dict) -> str:
+    cpu = rec["cpu"]
+    lines = ["## Exactness", "",
+             f"Run on {cpu['model']} ({', '.join(cpu['isa'])}; numpy SIMD {cpu.get('numpy_simd', '?')}). "
+             "Every number above except the timings is a function of the code, the policy file and the "
+             "starts alone: the policy's rows do not depend on the batch, the worker count or the CPU's "
+             "SIMD kernels, and the tree's fit and predictions add in a fixed order "
+             "(`python -m bench.exactness` checks both). SHA-256 of every episode: policy run "
+             f"`{rec['policy_run_digest'][:16]}`, tree run `{rec['tree_run_digest'][:16]}`; tree "
+             f"`{rec['tree_digest'][:16]}` (full digests and each start's outcome in the JSON).", ""]
+    prev = rec.get("previous")
+    if prev:
+        pc = prev.get("cpu") or {}
+        same = all(prev.get(k) for k in ("policy_run_same", "tree_run_same", "tree_same"))
+        lines += [f"Against the record this run replaced (git {prev.get('git_revision')}, on "
+                  f"{pc.get('model', '?')}): " + ("the same digests, bit for bit." if same else
+                  f"digests {'policy same' if prev.get('policy_run_same') else 'policy differ'}, "
+                  f"{'tree same' if prev.get('tree_same') else 'tree differs'}; outcomes changed on "
+                  f"{prev.get('policy_outcomes_changed')} starts (policy) and "
+                  f"{prev.get('tree_outcomes_changed')} (tree)."), ""]
+    return "\n".join(lines)
 
 
 def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path | None = None,
@@ -198,6 +253,7 @@ def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path |
     }
     cmd = command if command is not None else ["dockbench", "benchmark", *sys.argv[1:]]
     prov = provenance(cmd, distill_config=cfg.to_dict())
+    sc["exact"] = exact_record(ro_p, ro_t, tree, prov, previous=out.with_suffix(".json"))
     write_json(out.with_suffix(".json"), {"provenance": prov, **sc})
     write_atomic(out, report_md(sc, sc["info"], prov))
     (out.parent / out.stem).mkdir(parents=True, exist_ok=True)  # beside the report, for any --out

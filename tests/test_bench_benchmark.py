@@ -39,6 +39,31 @@ def test_saved_rollouts_are_the_scored_runs(quick):
     assert LinearModelTree.load(prov["tree"]).get_n_leaves() == sc["info"]["tree"]["n_leaves"]
 
 
+def test_the_record_of_exactness_names_the_runs_and_counts_changed_outcomes(quick, tmp_path):
+    """benchmark.json holds each run's digest and per-start outcomes; a later run compares
+    itself with the record it replaces (here: one with two outcomes and the tree altered)."""
+    out, sc = quick
+    rec = json.loads(out.with_suffix(".json").read_text())["exact"]
+    d = out.parent / "rollouts"
+    ro_p, ro_t = ev.Rollouts.load(d / "rollouts_policy.npz"), ev.Rollouts.load(d / "rollouts_tree.npz")
+    assert rec["policy_run_digest"] == ro_p.digest() and rec["tree_run_digest"] == ro_t.digest()
+    assert rec["policy_outcomes"] == ro_p.outcome_string() and len(rec["tree_outcomes"]) == sc["episodes"]
+    assert rec["policy_outcomes"].count("D") == sc["policy"]["docked"]
+    assert rec["cpu"]["model"] and "## Exactness" in out.read_text()
+    tree = LinearModelTree.load(out.parent / "benchmark" / "tree_scripted.json")
+    flip = {"D": "C", "C": "T", "T": "D"}
+    old = dict(rec, tree_digest="0" * 64,
+               policy_outcomes="".join(flip[c] if i in (0, 3) else c for i, c in enumerate(rec["policy_outcomes"])))
+    (tmp_path / "old.json").write_text(json.dumps({"exact": old}))
+    again = bm.exact_record(ro_p, ro_t, tree, {"machine": {"cpu": rec["cpu"]}, "git_revision": "x"},
+                            previous=tmp_path / "old.json")
+    assert again["tree_digest"] == rec["tree_digest"]  # the saved tree is the fitted one, bit for bit
+    p = again["previous"]
+    assert p["policy_run_same"] and p["tree_run_same"] and not p["tree_same"]
+    assert p["policy_outcomes_changed"] == 2 and p["tree_outcomes_changed"] == 0
+    assert "outcomes changed on 2 starts (policy)" in bm.exact_md(again)
+
+
 def test_quick_benchmark_writes_table_i_beside_the_paper(quick):
     out, sc = quick
     md = out.read_text()

@@ -47,9 +47,11 @@ GAIN_RTOL = 1e-10
 #: Cholesky pivots below this fraction of their diagonal are treated as zero.
 PIVOT_RTOL = 1e-11
 
-# 'contract' lets LLVM fuse a*b+c into FMAs (one rounding instead of two);
-# no reassociation, so every result is deterministic.
-_JIT = dict(cache=True, nogil=True, fastmath={"contract"})
+# No fastmath at all: no reassociation, and no fused multiply-adds either, since a
+# CPU without FMA would round a*b+c twice where one with FMA rounds it once. Every
+# sum then has one order and one rounding per operation, and a fit gives the same
+# bits on every x86-64 CPU (about 6 % slower than with FMAs).
+_JIT = dict(cache=True, nogil=True)
 
 
 def wsum(w, A):

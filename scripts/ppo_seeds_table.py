@@ -1,0 +1,105 @@
+"""The shipped PPO recipe over training seeds: one row per seed from the run directories that
+``scripts/ppo_seeds.sh`` fills, plus the shipped file, scored on the 1000 test starts.
+
+Usage: ``python scripts/ppo_seeds_table.py RUN_DIR ... [--shipped agents/trained/policy.pt
+--shipped-eval results/ppo/eval_1000.json] [--out results/ppo/seeds]``.
+Each RUN_DIR needs ``TRAINED`` (wall seconds), ``progress.csv``, ``selection.json`` and
+``eval_1000_policy.json`` / ``eval_1000_selected_policy.json`` (``agents.evaluate --out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+GOAL_DOCKED, GOAL_CRASHED = 0.95, 0.02
+
+
+def _rate(ev: dict, key: str) -> tuple[float, tuple[float, float]]:
+    from bench.stats import wilson
+
+    n = int(ev["episodes"])
+    rate = float(ev[f"{key}_rate"])
+    return rate, wilson(round(rate * n), n)
+
+
+def _verdict(docked, crashed) -> str:
+    (d, (dlo, dhi)), (c, (clo, chi)) = docked, crashed
+    if dlo >= GOAL_DOCKED and chi <= GOAL_CRASHED:
+        return "PASS"
+    if dhi < GOAL_DOCKED or clo > GOAL_CRASHED:
+        return "FAIL"
+    return "within noise" if d >= GOAL_DOCKED and c <= GOAL_CRASHED else "FAIL (point estimate)"
+
+
+def _cell(ev: dict) -> tuple[str, dict]:
+    docked, crashed = _rate(ev, "success"), _rate(ev, "crash")
+    timeout = float(ev["timeout_rate"])
+    pct = lambda r: f"{100 * r[0]:.1f} [{100 * r[1][0]:.1f}, {100 * r[1][1]:.1f}]"
+    row = {"docked": docked[0], "docked_ci": docked[1], "crashed": crashed[0], "crashed_ci": crashed[1],
+           "timeout": timeout, "verdict": _verdict(docked, crashed)}
+    return f"{pct(docked)} / {pct(crashed)} / {100 * timeout:.1f}", row
+
+
+def run_row(run: Path) -> dict:
+    cfg = json.loads((run / "config.json").read_text())
+    with open(run / "progress.csv") as fh:
+        prog = list(csv.DictReader(fh))
+    sel = json.loads((run / "selection.json").read_text())
+    row = {"run": run.name, "seed": cfg["seed"], "frames": int(prog[-1]["frames"]),
+           "train_wall_s": float(prog[-1]["wall_s"]), "invocation_wall_s": float((run / "TRAINED").read_text()),
+           "bf16": (cfg.get("resolved") or {}).get("autocast_bf16"), "threads": cfg["optim"]["threads"],
+           "selected": Path(sel["selected"]).name}
+    for which in ("policy", "selected_policy"):
+        ev = json.loads((run / f"eval_1000_{which}.json").read_text())
+        row[f"{which}_frames"] = ev.get("policy_frames")
+        row[f"{which}_text"], row[which] = _cell(ev)
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench._results import markdown_table, provenance, write_atomic, write_json
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("--shipped-eval", type=Path, default=ROOT / "results" / "ppo" / "eval_1000.json")
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "ppo" / "seeds")
+    args = p.parse_args(argv)
+    rows = [run_row(r) for r in args.runs]
+    shipped = json.loads(args.shipped_eval.read_text())
+    ship_text, ship_row = _cell(shipped)
+    prov = provenance(["python", "scripts/ppo_seeds_table.py", *(argv if argv is not None else sys.argv[1:])])
+    cpu = prov["machine"]["cpu"]
+    body = [[f"shipped (seed 43, {shipped.get('policy_frames', 0) / 1e6:.2f} M)", "—", "—", "—", ship_text,
+             ship_row["verdict"]]]
+    for r in rows:
+        body.append([f"`{r['run']}` (seed {r['seed']})", f"{r['train_wall_s'] / 60:.1f} min, {r['frames'] / 1e6:.2f} M",
+                     f"{r['policy_text']} ({r['policy']['verdict']})",
+                     f"`{r['selected']}` ({(r['selected_policy_frames'] or 0) / 1e6:.2f} M)",
+                     r["selected_policy_text"], r["selected_policy"]["verdict"]])
+    md = "\n".join([
+        "# The shipped PPO recipe over training seeds", "",
+        "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time on "
+        f"{cpu['model']} ({', '.join(cpu['isa'])}; bf16 autocast {rows[0]['bf16'] if rows else '?'}, "
+        f"{rows[0]['threads'] if rows else '?'} learner threads). The file to ship is chosen by "
+        "`agents.select` on 300 selection starts (seed 50000); every file is scored on the 1000 test "
+        "starts (seed 100000): docked / crashed / timeout in %, with 95 % Wilson intervals. Goal: "
+        "≥ 95 % docked and ≤ 2 % crashed, PASS only when the whole interval meets it.", "",
+        markdown_table(["run", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
+                        "selected: goal"], body), "",
+        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(str(r['seed']) for r in rows)}` then "
+        f"`{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""])
+    write_json(args.out.with_suffix(".json"), {"provenance": prov, "shipped": ship_row, "runs": rows})
+    write_atomic(args.out.with_suffix(".md"), md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

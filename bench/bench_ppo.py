@@ -149,11 +149,20 @@ def main(argv: list[str] | None = None) -> int:
     if frames < 2 * fpb:
         raise SystemExit(f"--frames must be >= 2 batches ({2 * fpb}): the first batch is not timed")
     ev_n = 8 if args.quick else args.eval_episodes
-    variants = [("TorchRL (defaults: 128 vessels x 128 steps, collect 1 thread, learn 2 threads)", []),
+    from agents.train import cpu_bf16_capabilities, resolve_autocast_bf16
+
+    cfg0 = TrainConfig()
+    bf16, bf16_line = resolve_autocast_bf16(cfg0.optim.autocast_bf16, cpu_bf16_capabilities())
+    learner = f"learn {cfg0.optim.threads} thread{'s' if cfg0.optim.threads != 1 else ''}"
+    variants = [(f"TorchRL (defaults: 128 vessels x 128 steps, collect 1 thread, {learner}, "
+                 f"bf16 {'on' if bf16 else 'off'})", []),
                 ("TorchRL, learn 1 thread", ["optim.threads=1"]),
-                ("TorchRL, learn 2 threads + bf16 autocast", ["optim.autocast_bf16=true"]),
+                ("TorchRL, bf16 off (fp32 learner)" if bf16 else None, ["optim.autocast_bf16=false"]),
                 ("TorchRL, 64 vessels x 128 steps (minibatch 1024)",
                  ["env.num_envs=64", "collector.frames_per_batch=8192", "optim.minibatch_size=1024"])]
+    # A forced bf16 row only where the CPU runs bf16 natively: elsewhere it is emulated, ~10x
+    # slower, and the default already says which path it took.
+    variants = [(name, ov) for name, ov in variants if name is not None]
     if args.quick:
         variants = variants[:1]
     results = []
@@ -179,7 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     stem = "bench_ppo_quick" if args.quick else "bench_ppo"
     write_json(out / f"{stem}.json", {**prov, "results": results})
-    md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n{table}\n\n"
+    cpu = prov["machine"]["cpu"]
+    sb3 = next((r for r in results if r["name"].startswith("Stable-Baselines3")), None)
+    ratio = (f"TorchRL (defaults) / SB3, end to end: {results[0]['fps'] / sb3['fps']:.2f}x "
+             f"(goal ≥ 1.5x: {'met' if results[0]['fps'] >= 1.5 * sb3['fps'] else 'not met'}).\n\n") if sb3 else ""
+    md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n"
+          f"CPU: {cpu['model']} ({', '.join(cpu['isa'])}), {prov['machine']['cpus']} cores. {bf16_line}.\n\n"
+          f"{table}\n\n{ratio}"
           f"Each configuration trains {frames} frames from scratch after an untimed warm-up run "
           f"(first batch excluded from timing); configurations run one after another, so load from "
           f"other processes on the 2 shared cores differs between rows; "

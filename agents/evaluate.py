@@ -1,8 +1,7 @@
 """Deterministic evaluation on fixed starts: docking success, crash and timeout rates.
 
-Start k of ``draw_starts(env_id, n, seed)`` is exactly the start that
-``gymnasium.make(env_id).reset(seed=seed + k)`` draws (the batched env seeds
-vessel i with ``seed + i``), so a recorded (env_id, seed, n) names the starts.
+Starts come from ``envs.starts.draw_starts(env_id, n, seed)``: start k is exactly the
+start that ``gymnasium.make(env_id).reset(seed=seed + k)`` draws.
 
 Usage: ``python -m agents.evaluate POLICY.pt --episodes 1000 --seed 100000 [--out FILE.json]``.
 """
@@ -18,25 +17,12 @@ from collections.abc import Callable
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from envs.starts import draw_starts  # noqa: F401  (re-exported: agents.evaluate.draw_starts)
+
 from .torchrl_env import make_vec_env
 
 OUTCOMES = ("docked", "crashed", "timeout")
 TRAINING_ONLY_KWARGS = ("max_start_distance", "min_start_distance", "max_episode_steps")
-
-
-def draw_starts(env_id: str, n: int, seed: int, kwargs: dict | None = None, task: dict | None = None,
-                chunk: int = 100) -> np.ndarray:
-    """(n, 6) starts [x, y, ψ, u, v, r]; start k is the single env's draw with ``seed + k``."""
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    out = []
-    for lo in range(0, n, chunk):
-        m = min(chunk, n - lo)
-        vec = make_vec_env(m, env_id, kwargs, task, autoreset_mode=AutoresetMode.DISABLED)
-        _, info = vec.reset(seed=int(seed) + lo)
-        out.append(np.asarray(info["start"], dtype=np.float64).copy())
-        vec.close()
-    return np.concatenate(out)
 
 
 class Evaluator:

@@ -33,7 +33,7 @@ Seeds (none overlaps the published start sets' 1 000 000 … 1 000 999, see
 ``bench.starts``): stream seeds ``5 000 000 + 1 000 000 · seed +`` 0 (initial policy
 rollouts), 100 000 (held-out), 200 000 (check batch), 300 000 (random poses),
 400 000 + 10 000 · r (round r's starts); start k of a stream is the env's draw with
-``stream + k`` (``agents.evaluate.draw_starts``).
+``stream + k`` (``envs.starts.draw_starts``).
 
 Caps: a round adds at most ``max_new_per_round`` states (a uniform random subset when
 more); a tree is fitted on at most ``max_samples`` rows (a uniform random subset of
@@ -263,7 +263,7 @@ def random_states(cfg: DistillConfig, n: int | None = None) -> np.ndarray:
 
 
 def draw_starts(cfg: DistillConfig, stream: str, n: int, round_: int = 0) -> np.ndarray:
-    from agents.evaluate import draw_starts as _draw
+    from envs.starts import draw_starts as _draw
 
     return _draw(cfg.env_id, int(n), cfg.stream(stream, round_), cfg.env_kwargs)
 

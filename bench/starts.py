@@ -3,7 +3,7 @@ with random starting points").
 
 Rule: start k of the set for ``env_id`` with seed ``s`` is exactly the start that
 ``gymnasium.make(env_id).reset(seed=s + k)`` draws, i.e. the env's own sampler
-(``agents.evaluate.draw_starts``; the batched env seeds vessel i with ``s + i``). The
+(``envs.starts.draw_starts``; the batched env seeds vessel i with ``s + i``). The
 states are stored anyway, so nobody has to redraw them, and a change of the env's
 sampler shows up as a mismatch against the file (``dockbench starts --check``, tests).
 
@@ -80,7 +80,7 @@ def sha256(starts: np.ndarray) -> str:
 
 def draw(env_id: str, n: int, seed: int) -> np.ndarray:
     """(n, 6) starts drawn by the env's own sampler: row k = single env ``reset(seed=seed + k)``."""
-    from agents.evaluate import draw_starts
+    from envs.starts import draw_starts
 
     if int(n) != n or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")

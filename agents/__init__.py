@@ -12,10 +12,11 @@ Importing ``agents`` sets ``OMP_WAIT_POLICY=PASSIVE`` (unless set) before torch 
 imported: with 2 cores shared, torch's default busy-waiting collapses (STACK.md).
 """
 
-import os as _os
 from pathlib import Path as _Path
 
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from common.threads import passive_wait as _passive_wait
+
+_passive_wait()
 
 DEFAULT_POLICY = _Path(__file__).resolve().parent / "trained" / "policy.pt"
 

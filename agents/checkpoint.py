@@ -50,7 +50,7 @@ def _ckpt_dir(run_dir: Path) -> Path:
 
 def save_checkpoint(run_dir: str | Path, payload: dict, keep: int = 3) -> Path:
     """Write ``ckpt_<frames>.pt`` (tmp + rename), then ``latest.json`` (tmp + rename); prune old ones."""
-    from bench._results import write_atomic, write_json
+    from common.io import write_atomic, write_json
 
     payload = {"format": CHECKPOINT_FORMAT, **payload}
     missing = [k for k in REQUIRED_KEYS if k not in payload]

@@ -68,7 +68,7 @@ class Evaluator:
             returns.extend(ret.tolist())
             lengths.extend(length.tolist())
             finals.extend(np.round(final, 4).tolist())
-        from bench import stats  # lazily, as bench._results: agents does not need bench to import
+        from common import stats
 
         outcomes_arr = np.array(outcomes)
         n = len(outcomes)
@@ -156,7 +156,8 @@ def resting_actions(policy: Callable[[np.ndarray], np.ndarray], outcomes, final_
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench._results import provenance, write_json
+    from common.io import write_json
+    from common.provenance import provenance
 
     from .policy import load_policy
 

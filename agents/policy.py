@@ -32,7 +32,7 @@ def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale
                 evaluation: dict | None = None, command: str | None = None, symlog: bool = False,
                 action_map: str = "env") -> None:
     """Write a policy file atomically (tmp file + rename)."""
-    from bench._results import write_atomic
+    from common.io import write_atomic
 
     payload = {
         "format": POLICY_FORMAT,

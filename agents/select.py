@@ -38,7 +38,8 @@ def ranked_policies(run: Path) -> list[tuple[float, Path, dict]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench._results import provenance, write_json
+    from common.io import write_json
+    from common.provenance import provenance
 
     from .evaluate import TRAINING_ONLY_KWARGS, Evaluator, draw_starts
     from .policy import load_policy

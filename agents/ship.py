@@ -23,7 +23,7 @@ TRAINED = ROOT / "agents" / "trained"
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench._results import write_atomic, write_json
+    from common.io import write_atomic, write_json
 
     from . import evaluate
     from .policy import load_policy

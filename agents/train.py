@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch is imported (STACK.md)
+from common.threads import passive_wait, set_threads
+
+passive_wait()  # before torch is imported (STACK.md)
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
@@ -263,7 +265,7 @@ class Trainer:
         print(line, file=sys.stderr, flush=True)
         self.resolved = {"optim.autocast_bf16": {"requested": cfg.optim.autocast_bf16, "used": self.autocast_bf16,
                                                  "why": line}}
-        torch.set_num_threads(cfg.collector.threads)
+        set_threads(cfg.collector.threads)
         seed_everything(cfg.seed)
 
         from .config import training_dwell_box, training_task
@@ -353,7 +355,7 @@ class Trainer:
         else:
             starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed,
                                  cfg.env.kwargs, cfg.env.task)
-            from bench._results import write_json
+            from common.io import write_json
             write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed,
                                    "rule": "start k = gymnasium.make(env_id).reset(seed=seed + k)",
                                    "starts": starts.tolist()})
@@ -377,7 +379,7 @@ class Trainer:
 
     def optimise(self, batch) -> dict:
         cfg = self.cfg
-        torch.set_num_threads(cfg.optim.threads)
+        set_threads(cfg.optim.threads)
         lr = cfg.optim.lr * (max(0.0, 1.0 - self.frames / cfg.collector.total_frames) if cfg.optim.anneal_lr else 1.0)
         for group in self.optim.param_groups:
             group["lr"] = lr
@@ -411,7 +413,7 @@ class Trainer:
                     if k in out.keys():
                         sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
                 steps += 1
-        torch.set_num_threads(cfg.collector.threads)
+        set_threads(cfg.collector.threads)
         stats = {k: v / steps for k, v in sums.items()}
         stats["lr"] = lr
         with torch.no_grad():  # σ averaged over the batch's states (one vector unless loss.state_std)
@@ -446,7 +448,7 @@ class Trainer:
                 "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
 
     def export_policy(self, path: Path, evaluation: dict | None) -> None:
-        from bench._results import git_revision
+        from common.provenance import git_revision
 
         from .policy import save_policy
 
@@ -587,10 +589,13 @@ class Trainer:
         ax[1].set_ylabel("mean evaluation return")
         fig.suptitle(f"PPO on {self.cfg.env.env_id} (seed {self.cfg.seed})")
         fig.tight_layout()
-        tmp = self.run_dir / ".curve.png.tmp"
-        fig.savefig(tmp, format="png", dpi=100)
-        plt.close(fig)
-        os.replace(tmp, self.run_dir / "curve.png")
+        from common.io import atomic_path
+
+        try:
+            with atomic_path(self.run_dir / "curve.png") as tmp:
+                fig.savefig(tmp, format="png", dpi=100)
+        finally:
+            plt.close(fig)
 
     def close(self) -> None:
         self.evaluator.close()
@@ -611,7 +616,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     import shlex
 
-    from bench._results import provenance, write_json
+    from common.io import write_json
+    from common.provenance import provenance
 
     args = _parser().parse_args(argv)
     command = " ".join(shlex.quote(a) for a in ["dockbench", "train", *(sys.argv[1:] if argv is None else argv)])

@@ -18,7 +18,9 @@ import time
 import mujoco
 import numpy as np
 
-from bench._results import markdown_table, provenance, write_atomic, write_json
+from common.io import markdown_table, write_atomic, write_json
+from common.provenance import provenance
+from common.threads import pin_env
 
 GOAL_SINGLE = 15_000  # env steps/s
 GOAL_BATCHED = 30_000  # vessel-steps/s
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     seconds = 0.2 if args.quick else 2.0
     sizes = (4,) if args.quick else (16, 64, 256)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    pin_env(1)  # for what loads from here on; numpy and MuJoCo are loaded (and MuJoCo steps on one thread)
 
     rows = []
     for name, rate in bench_mj_step(seconds).items():

@@ -57,13 +57,12 @@ from __future__ import annotations
 
 import os
 
+from common.threads import pin_env, set_threads, thread_env
+
 # One thread everywhere, set before numpy/torch/numba load (STACK.md: torch at
 # 2 threads collapses when another process is busy). threadpoolctl below
 # covers the case where numpy was imported first (bench.cli).
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+pin_env(1)
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
@@ -78,6 +77,9 @@ from dataclasses import asdict, dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from common.io import atomic_path, write_atomic  # noqa: E402
+from common.provenance import git_changes, git_revision  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PEERS_DIR = Path(__file__).resolve().parent / "_lmt_peers"
@@ -172,21 +174,14 @@ def default_lineartree_plan(samples, leaves, goal_leaves):
 # --------------------------------------------------------------------------
 # provenance
 # --------------------------------------------------------------------------
-def _git(*args: str) -> str:
-    try:
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True,
-                              text=True, timeout=30).stdout.strip()
-    except Exception:  # pragma: no cover - no git
-        return ""
-
-
-def git_revision() -> dict:
-    rev = _git("rev-parse", "HEAD") or "unknown"
-    status_all = _git("status", "--porcelain")
-    status_here = _git("status", "--porcelain", "--", "lmt", "bench/bench_lmt.py", "bench/_lmt_peers")
-    return {"rev": rev, "dirty": bool(status_all),
-            "dirty_benchmark_code": bool(status_here),
-            "dirty_files_benchmark_code": status_here.splitlines()[:50]}
+def git_state() -> dict:
+    """The commit (``rev``, what cached rows are matched on), whether the tree differs
+    from it (``dirty``: untracked files count) and whether the benchmark's own code does;
+    ``revision`` is ``common.provenance.git_revision()``, which names uncommitted code too."""
+    revision = git_revision()
+    here = git_changes("lmt", "bench/bench_lmt.py", "bench/_lmt_peers")
+    return {"rev": revision.partition("+")[0], "revision": revision, "dirty": bool(git_changes()),
+            "dirty_benchmark_code": bool(here), "dirty_files_benchmark_code": here[:50]}
 
 
 def machine_info() -> dict:
@@ -224,18 +219,10 @@ def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npy")
-    np.save(tmp, arr)
-    os.replace(tmp, path)
+def _save_npy(path: Path, arr: np.ndarray) -> None:
+    # an open file: np.save appends ".npy" to a name (the temporary's) without it
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, arr)
 
 
 # --------------------------------------------------------------------------
@@ -300,8 +287,8 @@ def load_data(s: Settings, cache: Path, mlp) -> Data:
         arrs = {"X_train": X_tr, "Y_train": mlp_numpy(mlp, X_tr),
                 "X_test": X_te, "Y_test": mlp_numpy(mlp, X_te)}
         for n, a in arrs.items():
-            _atomic_save_npy(files[n], a)
-        _atomic_write_text(d / "meta.json", json.dumps({**key, "mlp_abs_sum": checksum}, indent=1))
+            _save_npy(files[n], a)
+        write_atomic(d / "meta.json", json.dumps({**key, "mlp_abs_sum": checksum}, indent=1))
     return Data(arrs["X_train"], arrs["Y_train"], arrs["X_test"], arrs["Y_test"], d, h, checksum)
 
 
@@ -331,7 +318,7 @@ class RowCache:
             return None
 
     def put(self, name: str, key: dict, row: dict) -> None:
-        _atomic_write_text(self.path(name, key), json.dumps(row, indent=1, default=float))
+        write_atomic(self.path(name, key), json.dumps(row, indent=1, default=float))
 
     def drop_groups(self, groups: set[str]) -> int:
         """Delete every cached row of these groups (any settings); returns the count.
@@ -455,7 +442,7 @@ def fit_lineartree(data: Data, n: int, depth: int, s: Settings, py: Path, workdi
            "min_samples_leaf": s.min_samples_leaf, "max_bins": s.lineartree_max_bins,
            "y_gain": s.lineartree_y_gain,
            "pred_out": str(workdir / f"{tag}_pred.npy"), "json_out": str(workdir / f"{tag}.json")}
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env = dict(os.environ, **thread_env(1))
     r = subprocess.run([str(py), str(PEERS_DIR / "run_lineartree.py"), json.dumps(cfg)],
                        capture_output=True, text=True, env=env)
     if r.returncode != 0:
@@ -843,7 +830,7 @@ GROUPS = ("lmt", "cart", "lightgbm", "lineartree", "naive", "latency")
 class Runner:
     def __init__(self, s: Settings, args, cache: RowCache, data: Data, mlp, lt_py: Path):
         self.s, self.args, self.cache, self.data, self.mlp, self.lt_py = s, args, cache, data, mlp, lt_py
-        self.rev = git_revision()
+        self.rev = git_state()
         self.rows: dict[str, dict] = {}
         self.skipped: dict[str, str] = {}
 
@@ -1295,8 +1282,8 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
             "rows": runner.rows, "extrapolated": extrap, "goals": goals, "skipped": runner.skipped,
             "lmt_warmup_compile_s": _LMT_WARM.get("t")}
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(out / "benchmark.md", text)
-    _atomic_write_text(out / "benchmark.json", json.dumps(blob, indent=1, default=_json_default))
+    write_atomic(out / "benchmark.md", text)
+    write_atomic(out / "benchmark.json", json.dumps(blob, indent=1, default=_json_default))
     return text, blob
 
 
@@ -1397,14 +1384,11 @@ def main(argv: list[str] | None = None, prog: str = "python -m bench.bench_lmt")
             raise SystemExit(f"--fresh: unknown group(s) {sorted(bad)}; allowed all or {list(GROUPS)}")
         print(f"[bench_lmt] --fresh: dropped {cache.drop_groups(groups)} cached rows", file=sys.stderr)
 
+    import numba  # noqa: F401  (both loaded now: set_threads pins only what is loaded)
+    import torch  # noqa: F401
     from threadpoolctl import threadpool_limits
-    import torch
-    torch.set_num_threads(1)
-    try:
-        import numba
-        numba.set_num_threads(1)
-    except Exception:
-        pass
+
+    set_threads(1, numba=True)
     command = prog + (" " + shlex.join(argv) if argv else "")
     with threadpool_limits(limits=1):
         machine = machine_info()

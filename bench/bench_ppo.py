@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from common.threads import passive_wait, set_threads
+
+passive_wait()
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
@@ -77,7 +79,7 @@ def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
     from agents.sb3_adapter import AsvDockingSB3VecEnv
 
     c = TrainConfig()
-    torch.set_num_threads(threads)
+    set_threads(threads)
     torch.manual_seed(seed)
     n_envs = c.env.num_envs
     venv = VecNormalize(AsvDockingSB3VecEnv(n_envs, c.env.env_id, c.env.kwargs, c.env.task, seed=seed),
@@ -132,7 +134,8 @@ def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench._results import markdown_table, provenance, write_atomic, write_json
+    from common.io import markdown_table, write_atomic, write_json
+    from common.provenance import provenance
 
     p = argparse.ArgumentParser(prog="python -m bench.bench_ppo", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="few frames, one variant (smoke)")

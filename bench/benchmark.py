@@ -13,7 +13,7 @@
    policy's trajectories beside the paper's numbers, the same on the tree's own
    trajectories, docked / crashed / timeout rates, the crash gap beside the paper's
    ≈ +3 points, the paired outcome table, and the goals of SPEC §5 with PASS / FAIL.
-   Every rate, gap and MAE carries its 95 % interval (``bench.stats``: Wilson for rates,
+   Every rate, gap and MAE carries its 95 % interval (``common.stats``: Wilson for rates,
    Newcombe's paired interval for the gaps, an episode bootstrap for the MAE); a goal
    PASSes only when the whole interval meets it, FAILs only when the whole interval
    misses it, and is "within noise" otherwise.
@@ -89,7 +89,7 @@ def _verdict(ci, goal: float, margin: str, below: bool = True) -> str:
 def goals_md(sc: dict) -> str:
     """SPEC §5's goals for this run with their 95 % intervals: PASS only when the whole interval meets
     the goal, FAIL (with the margin of the point estimate) only when the whole interval misses it."""
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     fid = sc["policy_trajectories"]
     worst = fid["max_mae_pct"]
@@ -209,7 +209,8 @@ def run_benchmark(policy: str | None = None, *, quick: bool = False, out: Path |
     """Distil, evaluate on the fixed starts, write the report; returns the scores (with ``info``)."""
     from bench import distill as dl
     from bench import starts as starts_lib
-    from bench._results import provenance, write_atomic, write_json
+    from common.io import write_atomic, write_json
+    from common.provenance import provenance
 
     log = log or (lambda *a, **k: None)
     t_start = time.perf_counter()

@@ -17,11 +17,11 @@ Subcommands (more arrive with the agents and bench issues):
 
 from __future__ import annotations
 
-import os
+from common.threads import passive_wait
 
 # Before anything imports torch: with another busy process on 2 cores, OpenMP's spinning
 # threads collapse torch's throughput (STACK.md); passive waiting avoids it.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+passive_wait()
 
 import argparse  # noqa: E402
 import json  # noqa: E402

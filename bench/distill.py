@@ -295,7 +295,7 @@ class Distiller:
 
     def __init__(self, cfg: DistillConfig, teacher, out_dir: str | Path, *, resume: bool = False,
                  teacher_info: dict | None = None, log=print, workers: int = 1):
-        from bench._results import write_json
+        from common.io import write_json
 
         self.workers = int(workers)  # processes for rollouts (bench.evaluate.run); results do not depend on it
         self.cfg, self.teacher, self.out = cfg, teacher, Path(out_dir)
@@ -312,7 +312,7 @@ class Distiller:
                 raise ValueError(f"{self.out}: the saved config differs from this one in {diff}; a resumed run "
                                  "must use the same config")
         else:
-            from bench._results import provenance
+            from common.provenance import provenance
 
             write_json(cfg_path, {"config": cfg.to_dict(), "teacher": self.teacher_info,
                                   "provenance": provenance()})
@@ -331,7 +331,8 @@ class Distiller:
         return rounds
 
     def _write_metrics(self) -> None:
-        from bench._results import provenance, write_json
+        from common.io import write_json
+        from common.provenance import provenance
 
         write_json(self.out / "metrics.json", {"config": self.cfg.to_dict(), "teacher": self.teacher_info,
                                                "rounds": self.metrics, "provenance": provenance()})
@@ -339,7 +340,7 @@ class Distiller:
     def _save_data(self, r: int, X: np.ndarray, A: np.ndarray, source: np.ndarray) -> None:
         import io
 
-        from bench._results import write_atomic
+        from common.io import write_atomic
 
         buf = io.BytesIO()
         np.savez(buf, X=X.astype(np.float32), A=A.astype(np.float32), source=source.astype(np.int8))
@@ -374,7 +375,7 @@ class Distiller:
         return ro
 
     def check_policy(self) -> dict:
-        from bench._results import write_json
+        from common.io import write_json
 
         p = self.out / "check_policy.json"
         if p.exists():
@@ -519,7 +520,7 @@ def distill(cfg: DistillConfig, teacher, out_dir: str | Path, *, resume: bool = 
 
 
 def markdown_summary(metrics: list[dict]) -> str:
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     rows = []
     for m in metrics:
@@ -556,7 +557,7 @@ def main(argv: list[str] | None = None) -> int:
     policy, info = ev.load_teacher(args.policy, cfg.env_id)
     d = Distiller(cfg, policy, out, resume=args.resume, teacher_info=info, workers=args.workers)
     metrics = d.run()
-    from bench._results import write_atomic
+    from common.io import write_atomic
 
     write_atomic(out / "summary.md", "# Distillation rounds\n\n" + markdown_summary(metrics) + "\n\nHeld-out MAE "
                  f"in % of range (steps < {cfg.cut}); check batch: {cfg.check_starts} starts.\n")

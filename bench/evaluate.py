@@ -209,7 +209,7 @@ class Rollouts:
         """Write the npz atomically."""
         import io
 
-        from bench._results import write_atomic
+        from common.io import write_atomic
 
         arrays = {k: getattr(self, k) for k in ("starts", "offsets", "outcome", "returns", "obs", "pose",
                                                  "actions", "reward", "final_obs", "final_pose")}
@@ -304,15 +304,14 @@ def _pool(n: int):
 
 
 def _worker_init() -> None:
-    import os
+    from common.threads import passive_wait, set_threads
 
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    passive_wait()
     try:
-        import torch
-
-        torch.set_num_threads(1)
+        import torch  # noqa: F401  (now, so that a task finds it on one thread)
     except ImportError:  # pragma: no cover - torch is a dependency
         pass
+    set_threads(1)
 
 
 def shutdown_pool() -> None:
@@ -501,7 +500,7 @@ def load_tree(path: str | Path):
 def main(argv: list[str] | None = None) -> int:
     from bench import scores as scores_lib
     from bench import starts as starts_lib
-    from bench._results import provenance
+    from common.provenance import provenance
 
     p = argparse.ArgumentParser(prog="dockbench evaluate",
                                 description="Run the policy (and a tree) from the fixed starts; Table I scores.")
@@ -535,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
         prov = provenance(cmd, **meta)
         result = {"provenance": prov, "env_id": env_id, "episodes": len(starts), "policy": rates,
                   "timing_s": {"policy_run": ro.meta["wall_s"]}}
-        from bench._results import markdown_table, write_atomic, write_json
+        from common.io import markdown_table, write_atomic, write_json
 
         write_json(out / "scores.json", result)
         # rates with their 95 % Wilson interval (outcome_rates' "<outcome>_ci", also in scores.json)

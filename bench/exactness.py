@@ -117,7 +117,7 @@ def batch_check(n: int, batches: list[int], log=print) -> list[dict]:
 
 
 def to_markdown(res: dict) -> str:
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     cpu = res["provenance"]["machine"]["cpu"]
     parts = ["# Exactness: which results are the same bits at any batch, worker count and CPU", "",
@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["--child"]:
         print(json.dumps(_one_run(int(argv[1]), int(argv[2]))))
         return 0
-    from bench._results import provenance, write_atomic, write_json
+    from common.io import write_atomic, write_json
+    from common.provenance import provenance
 
     p = argparse.ArgumentParser(prog="python -m bench.exactness", description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=1000, help="starts of the batch check (1-1000, default 1000)")

@@ -39,12 +39,11 @@ from __future__ import annotations
 
 import os
 
+from common.threads import pin_env, set_threads
+
 # One thread everywhere, before numpy/torch/numba load (the machine is shared; costs are
 # per-thread numbers). threadpoolctl below covers a numpy that was imported first.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+pin_env(1)
 os.environ.setdefault("MUJOCO_GL", "disable")
 
 import argparse  # noqa: E402
@@ -369,20 +368,15 @@ def collect(policy, s: Settings, log=print):
 # --------------------------------------------------------------------------- the run
 def run(policy_path: str | Path, tree_path: str | Path | None, s: Settings, log=print) -> dict:
     """Everything but writing: states, attributions of every method, costs, agreement."""
-    import torch
+    import numba  # noqa: F401  (both loaded now: set_threads pins only what is loaded)
+    import torch  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     import agents
     from bench.evaluate import ACTION_OUTPUTS, COMMAND_OUTPUTS, actions_from_outputs, load_tree
     from envs.episodes import OBS_NAMES
 
-    torch.set_num_threads(1)
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except Exception:  # pragma: no cover - numba without threading layer
-        pass
+    set_threads(1, numba=True)
     t_start = time.perf_counter()
     policy_path = Path(policy_path)
     policy = agents.load_policy(policy_path)
@@ -532,7 +526,7 @@ def _cell(c: dict) -> str:
 
 
 def report_md(res: dict, prov: dict) -> str:
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     s, info, costs, ag, ch = res["settings"], res["info"], res["costs"], res["agreement"], res["checks"]
     pol, tr, ro, st = info["policy"], info["tree"], info["rollouts"], info["states"]
@@ -698,7 +692,7 @@ def report_md(res: dict, prov: dict) -> str:
 
 
 def write(res: dict, out: Path, prov: dict, save_attributions: bool = False) -> str:
-    from bench._results import write_atomic, write_json
+    from common.io import write_atomic, write_json
 
     md = report_md(res, prov)
     blob = {"schema": SCHEMA, "provenance": prov, "settings": res["settings"], "info": res["info"],
@@ -748,7 +742,7 @@ def build_parser(prog: str = "python -m bench.explainers") -> argparse.ArgumentP
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m bench.explainers") -> int:
-    from bench._results import provenance
+    from common.provenance import provenance
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser(prog).parse_args(argv)

@@ -26,14 +26,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from bench import monitor as mon
+from common.io import atomic_path
 from envs import vessel
 from envs.episodes import OBS_NAMES
 
@@ -74,16 +73,8 @@ def pick_cases(policy_outcomes, tree_outcomes, steps=None) -> dict[str, tuple[in
 
 
 def _savefig(fig, path: Path, dpi: int) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
@@ -371,16 +362,8 @@ def fig_episode_gif(tree, src: Source, e: int, out: Path, dpi: int, frames: int 
             images.append(im.convert("P", palette=Image.ADAPTIVE, colors=128))
     finally:
         plt.close(fig)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(out) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=frame_ms, loop=0)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return out
 
 

@@ -16,7 +16,7 @@ Axes: ``max_leaves`` × ``max_depth`` × ``min_samples_leaf`` × ``rounds`` × `
 Each cell records fidelity (per-output MAE in kN / deg and % of range, steps < cut),
 outcome rates and gaps, fit time, leaf count and depth range, latency (median
 ``predict_explain_one`` per state, and ``predict_explain`` on 4096 states ÷ 4096), git
-revision, seed, and 95 % intervals (``bench.stats``): ``*_lo`` / ``*_hi`` columns for the
+revision, seed, and 95 % intervals (``common.stats``): ``*_lo`` / ``*_hi`` columns for the
 Wilson interval of each crash and docking rate, Newcombe's paired interval of the crash
 and docking gaps (with the exact McNemar p, ``*_gap_p``), and the episode-bootstrap
 interval of each MAE % and of the max over outputs. ``cells.csv`` holds one row per
@@ -74,6 +74,7 @@ import numpy as np
 
 from bench import evaluate as ev
 from bench import scores as scores_lib
+from common.threads import set_threads, thread_env
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_DIR = ROOT / "results" / "matrix"
@@ -173,7 +174,7 @@ def outcomes_path(out: Path, cell: str) -> Path:
 
 def write_outcomes(out: Path, cell: str, data: dict) -> None:
     """Atomically write a cell's outcomes: ``tree`` and ``policy`` (n,) int8 codes, ``starts_sha256``."""
-    from bench._results import write_atomic
+    from common.io import write_atomic
 
     buf = io.BytesIO()
     np.savez(buf, cell=np.array(cell), tree=np.asarray(data["tree"], dtype=np.int8),
@@ -250,7 +251,7 @@ def _grow_rounds(cfg, run_dir: Path):
     Round r's data depend only on rounds < r, so raising ``rounds`` in its saved config
     is a resume, not a change (the matrix's rounds axis may grow between runs).
     """
-    from bench._results import write_json
+    from common.io import write_json
 
     p = run_dir / "config.json"
     if not p.exists():
@@ -292,7 +293,7 @@ def latency(tree, X: np.ndarray, repeats: int = 201) -> dict:
 
 def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
     """Fit, score and time one cell; returns its CSV row (runs in a worker)."""
-    from bench._results import git_revision
+    from common.provenance import git_revision
     from bench.distill import fit_on
 
     t0 = time.perf_counter()
@@ -364,7 +365,7 @@ def read_cells(path: Path) -> list[dict]:
 
 
 def write_cells(path: Path, rows: list[dict]) -> None:
-    from bench._results import write_atomic
+    from common.io import write_atomic
 
     cols: list[str] = []
     for r in rows:
@@ -403,7 +404,7 @@ def compare_cells(out: Path, cell_a: str, cell_b: str, level: float = 0.95) -> d
     ValueError naming the known cells where one is not in ``cells.csv``, and saying why
     where a cell has no stored outcomes or the two were not run from the same starts.
     """
-    from bench import stats
+    from common import stats
     from envs.task import OUTCOME_NAMES
 
     out = Path(out)
@@ -442,7 +443,7 @@ def _pooled_crash_tie(out: Path, a: list[dict], b: list[dict]) -> str:
     Each seed's trees ran from the same starts, so (seed, start) pairs are the paired units.
     Two single cells are paired start by start whatever their seeds.
     """
-    from bench import stats
+    from common import stats
     from envs.task import OUTCOME_NAMES
 
     crashed = OUTCOME_NAMES.index("crashed")
@@ -480,7 +481,7 @@ def _ties(out: Path | None, groups: dict) -> dict:
 
 
 def _mean_ci(values: list[float], fmt: str) -> str:
-    from bench import stats
+    from common import stats
 
     vals = [v for v in values if not math.isnan(v)]
     if not vals:
@@ -495,7 +496,7 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
     ``out``: the matrix folder, for the stored per-start outcomes the tie marks need
     (without it, or for cells recorded before outcomes were stored, ties read "n/a").
     """
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     # max_depth is "none" (unlimited: sorts last) or an int, from memory or as CSV text
     rows = sorted(rows, key=lambda r: (r["env_id"], _num(r["max_leaves"]), _num(r["max_depth"], math.inf),
@@ -608,7 +609,7 @@ def plots(out: Path, rows: list[dict]) -> list[Path]:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
         plt.close(fig)
-        from bench._results import write_atomic
+        from common.io import write_atomic
 
         write_atomic(p, buf.getvalue())
         written.append(p)
@@ -629,19 +630,13 @@ def _check_backend(backend: str) -> None:
 
 # Set in every Ray worker process before it imports torch / numba: one thread each, and no
 # spinning OpenMP threads (2-core machines; see ../shared/STACK.md "Threads on 2 cores").
-RAY_WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-                  "NUMBA_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
+RAY_WORKER_ENV = thread_env(1)
 
 
 def _ray_cell(spec_d: dict, out: str, cell: dict) -> dict:
     """``compute_cell`` in a Ray worker: one thread, and a clear error where ``out`` is not visible."""
     ev._worker_init()
-    try:
-        import numba
-
-        numba.set_num_threads(1)
-    except (ImportError, ValueError):  # pragma: no cover - numba is a dependency
-        pass
+    set_threads(1, numba=True)  # a numba loaded already; one loaded later reads NUMBA_NUM_THREADS
     if not (Path(out) / f"policy_{cell['env_id']}.npz").exists():
         import socket
 
@@ -720,7 +715,8 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     ``on_cell(row)`` is called in this process after a cell is recorded (tests raise in it
     to simulate a kill).
     """
-    from bench._results import provenance, write_atomic, write_json
+    from common.io import write_atomic, write_json
+    from common.provenance import provenance
 
     _check_backend(backend)  # fail early on a missing package
     if address is not None and backend != "ray":

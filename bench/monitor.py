@@ -238,7 +238,7 @@ class EpisodeLog:
         return cols
 
     def write(self, path, meta: dict | None = None) -> Path:
-        from bench._results import write_atomic
+        from common.io import write_atomic
 
         n = self.n
         m = self.monitor
@@ -369,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.n < 1:
         raise ValueError(f"--n must be >= 1, got {a.n}")
-    from bench._results import provenance, write_atomic
+    from common.io import write_atomic
+    from common.provenance import provenance
     from lmt import LinearModelTree
 
     if a.tree is None:

@@ -18,7 +18,7 @@ the paired 3 × 3 table (policy outcome × tree outcome, counts), e.g. "policy d
 tree crashes". Tables list outputs in the paper's order f1, f2, α1, α2, f3 (the
 action vector is [f1, f2, f3, α1, α2]).
 
-Intervals (``bench.stats``, all 95 %): each rate has its Wilson interval
+Intervals (``common.stats``, all 95 %): each rate has its Wilson interval
 (``<outcome>_ci``); the tree − policy crash and docking gaps, measured on the same
 starts, have Newcombe's paired interval and the exact McNemar p-value; each MAE has an
 interval from a bootstrap over episodes (``mae_ci``, ``mae_pct_ci``, ``max_mae_pct_ci``:
@@ -66,10 +66,10 @@ def fidelity(teacher: np.ndarray, student: np.ndarray, episode: np.ndarray | Non
     """Per-output error statistics of ``student`` − ``teacher`` (normalised actions (n, 5)).
 
     With ``episode`` (n,), the episode of each row, each output also gets ``mae_ci`` and
-    ``mae_pct_ci`` ([lo, hi], 95 % episode bootstrap, ``bench.stats.episode_bootstrap``)
+    ``mae_pct_ci`` ([lo, hi], 95 % episode bootstrap, ``common.stats.episode_bootstrap``)
     and the whole ``max_mae_pct_ci`` (the max over outputs, resampled jointly).
     """
-    from bench import stats
+    from common import stats
 
     teacher, student = np.asarray(teacher), np.asarray(student)
     if teacher.shape != student.shape or teacher.ndim != 2 or teacher.shape[1] != 5:
@@ -131,7 +131,7 @@ def fidelity_on(ro, cut: int | None = DEFAULT_CUT, teacher_name: str = "policy")
 
 def outcome_rates(ro) -> dict:
     """Counts and rates of each outcome, each rate with its 95 % Wilson interval (``<outcome>_ci``)."""
-    from bench import stats
+    from common import stats
 
     names = ro.outcome_names()
     n = len(names)
@@ -159,7 +159,7 @@ def score(ro_policy, ro_tree, cut: int | None = DEFAULT_CUT) -> dict:
     """Table I on both drivers' trajectories, outcome rates, the paired table, the crash gap."""
     if ro_policy.meta.get("drive") != "policy" or ro_tree.meta.get("drive") != "tree":
         raise ValueError("score(ro_policy, ro_tree): the first run must be driven by 'policy', the second by 'tree'")
-    from bench import stats
+    from common import stats
 
     rp, rt = outcome_rates(ro_policy), outcome_rates(ro_tree)
     pair = paired(ro_policy, ro_tree)  # checks the starts are the same
@@ -210,7 +210,7 @@ def gap_text(points: float, ci=None) -> str:
 
 def table_i(fid: dict, paper: bool = True) -> str:
     """Markdown Table I from a ``fidelity`` dict, rows in the paper's order (MAE intervals when present)."""
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     rng = ranges()
     has_ci = fid[OUTPUTS[0]].get("mae_ci") is not None
@@ -232,7 +232,7 @@ def table_i(fid: dict, paper: bool = True) -> str:
 
 
 def to_markdown(sc: dict, title: str | None = None) -> str:
-    from bench._results import markdown_table
+    from common.io import markdown_table
 
     cut = sc["cut"]
     cut_txt = f"steps < {cut}" if cut is not None else "all steps"
@@ -272,7 +272,7 @@ def to_markdown(sc: dict, title: str | None = None) -> str:
 
 def write(out_dir: str | Path, sc: dict, provenance: dict, title: str | None = None, stem: str = "scores") -> None:
     """``<stem>.json`` (scores + provenance) and ``<stem>.md`` in ``out_dir`` (atomic writes)."""
-    from bench._results import write_atomic, write_json
+    from common.io import write_atomic, write_json
 
     out = Path(out_dir)
     write_json(out / f"{stem}.json", {"provenance": provenance, **sc})

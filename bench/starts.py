@@ -14,7 +14,7 @@ File ``results/starts/<env_id>.json`` (format ``dockbench-starts/1``)::
     columns, units     ["x", "y", "psi", "u", "v", "r"], ["m", "m", "rad", "m/s", "m/s", "rad/s"]
     starts             n rows [x, y, psi, u, v, r] (world pose, body-frame velocity)
     starts_sha256      SHA-256 of the float64 little-endian bytes of ``starts`` (n, 6)
-    provenance         command, git revision, date, versions (bench._results.provenance)
+    provenance         command, git revision, date, versions (common.provenance.provenance)
 
 Seeds: the published sets use ``EVAL_SEED`` = 1 000 000 (starts use seeds
 1 000 000 … 1 000 999). Training (``agents``: seed + i for vessel i, small seeds),
@@ -116,7 +116,7 @@ class StartSet:
 
 def generate(env_id: str, n: int = N_STARTS, seed: int = EVAL_SEED, command: list[str] | None = None) -> dict:
     """The file content for ``env_id`` (see the module docstring)."""
-    from bench._results import provenance
+    from common.provenance import provenance
 
     starts = draw(env_id, n, seed)
     return {
@@ -135,8 +135,8 @@ def dumps(obj: dict) -> str:
 
 
 def write(path: str | Path, obj: dict) -> None:
-    """Write a start-set file atomically (bench._results.write_atomic)."""
-    from bench._results import write_atomic
+    """Write a start-set file atomically (common.io.write_atomic)."""
+    from common.io import write_atomic
 
     write_atomic(path, dumps(obj))
 

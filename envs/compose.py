@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
 import mujoco
 import numpy as np
 
+from common.io import write_atomic
 from envs.harbour import HARBOURS, Harbour, get_harbour
 
 __all__ = [
@@ -492,23 +491,10 @@ def scene_mjcf(harbour: Harbour | str = "trondheim") -> str:
     ])
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_models(directory: Path | str = XML_DIR) -> list[Path]:
     """Write harbour_trondheim.xml and scene.xml (atomically) into directory."""
     d = Path(directory)
     out = [d / "harbour_trondheim.xml", d / "scene.xml"]
-    _write_atomic(out[0], harbour_mjcf(HARBOURS["trondheim"]))
-    _write_atomic(out[1], scene_mjcf(HARBOURS["trondheim"]))
+    write_atomic(out[0], harbour_mjcf(HARBOURS["trondheim"]).encode("utf-8"))
+    write_atomic(out[1], scene_mjcf(HARBOURS["trondheim"]).encode("utf-8"))
     return out

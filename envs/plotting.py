@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Mapping
 
@@ -21,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon as MplPolygon, Rectangle  # noqa: E402
 
+from common.io import atomic_path  # noqa: E402
 from envs.harbour import Harbour, get_harbour  # noqa: E402
 
 __all__ = ["plot_harbour", "plot_trajectory", "save_map", "hull_outline"]
@@ -146,16 +146,8 @@ def save_map(path: str | os.PathLike, harbour: Harbour | str = "trondheim",
         ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
         fig.tight_layout()
         out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with atomic_path(out) as tmp:
             fig.savefig(tmp, format="png", dpi=dpi)
-            os.replace(tmp, out)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
     finally:
         plt.close(fig)
     return out

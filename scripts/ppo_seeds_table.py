@@ -22,7 +22,7 @@ GOAL_DOCKED, GOAL_CRASHED = 0.95, 0.02
 
 
 def _rate(ev: dict, key: str) -> tuple[float, tuple[float, float]]:
-    from bench.stats import wilson
+    from common.stats import wilson
 
     n = int(ev["episodes"])
     rate = float(ev[f"{key}_rate"])
@@ -64,7 +64,8 @@ def run_row(run: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bench._results import markdown_table, provenance, write_atomic, write_json
+    from common.io import markdown_table, write_atomic, write_json
+    from common.provenance import provenance
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+", type=Path)

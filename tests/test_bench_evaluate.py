@@ -243,7 +243,7 @@ def test_paired_table_rates_and_markdown(tmp_path):
 
 
 def test_cli_writes_scores(fixed, policy, tmp_path):
-    from bench._results import write_json
+    from common.io import write_json
 
     base = ev.run(ENV, fixed.starts[:3], policy, batch=3, env_kwargs=_kwargs(fixed, 20), drive_name="policy")
     tree_path = tmp_path / "tree.json"

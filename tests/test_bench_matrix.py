@@ -180,7 +180,7 @@ def test_default_seeds_are_at_least_three():
 
 def test_cells_carry_intervals_and_their_per_start_outcomes(quick):
     """Every interval holds its point value; the stored outcomes give the CSV's rates and the gap interval."""
-    from bench import stats
+    from common import stats
     from envs.task import OUTCOME_NAMES
 
     spec, root, rows = quick
@@ -263,7 +263,7 @@ def test_summary_aggregates_over_seeds_and_marks_ties_with_the_best(quick, tmp_p
     md = mx.summary_md(spec, rows, PROV, tmp_path)
     by_leaves = {int(r[3]): r[6:] for r in _table(md, "## Settings over seeds")}
     assert set(by_leaves) == {4, 8, 16, 32} and by_leaves[8][0] == "3"
-    from bench import stats
+    from common import stats
 
     m, lo, hi = stats.t_interval([11.0, 12.0, 13.0])
     assert by_leaves[8][3] == f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"

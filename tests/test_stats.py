@@ -1,4 +1,4 @@
-"""bench.stats against independent computations: Wilson by bisection on the score test (and
+"""common.stats against independent computations: Wilson by bisection on the score test (and
 statsmodels where installed), Newcombe's paired interval against a published example and a
 from-scratch re-derivation, McNemar by enumerating the binomial, the episode bootstrap
 against a slow loop over the same draws; bad input is refused with the allowed range."""
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom, norm
 
-from bench import stats as st
+from common import stats as st
 
 
 def _score_bounds(k, n, level=0.95):

@@ -1,32 +1,45 @@
-"""Provenance and atomic writes for everything under ``results/``."""
+"""What a result was made from: command, exact code, machine and library versions."""
 
 from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import json
 import os
 import platform
 import shlex
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+#: The repository this file is part of (git runs there, wherever the caller's cwd is).
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _git(*args: str) -> bytes:
+    """``git args`` in the repository; raises OSError (no git) or CalledProcessError."""
+    return subprocess.run(["git", *args], cwd=_ROOT, capture_output=True, check=True).stdout
 
 
 def git_revision() -> str:
     """HEAD's hash; with ``+dirty.<hash>`` when tracked files differ from it, where <hash>
     is the first 12 hex digits of the SHA-256 of ``git diff HEAD`` (so a result made from
     uncommitted code still names the exact code, given the diff)."""
-    root = Path(__file__).resolve().parent.parent
     try:
-        run = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, check=True).stdout
-        rev = run("rev-parse", "HEAD").decode().strip()
-        if not run("status", "--porcelain", "--untracked-files=no").strip():
+        rev = _git("rev-parse", "HEAD").decode().strip()
+        if not _git("status", "--porcelain", "--untracked-files=no").strip():
             return rev
-        return f"{rev}+dirty.{hashlib.sha256(run('diff', 'HEAD', '--binary')).hexdigest()[:12]}"
+        return f"{rev}+dirty.{hashlib.sha256(_git('diff', 'HEAD', '--binary')).hexdigest()[:12]}"
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def git_changes(*paths: str) -> list[str]:
+    """``git status --porcelain`` lines, untracked files included, for ``paths`` (relative
+    to the repository root; all of it when none are given); empty without git."""
+    try:
+        return _git("status", "--porcelain", "--", *paths).decode().splitlines()
+    except (OSError, subprocess.CalledProcessError):
+        return []
 
 
 #: ISA extensions that change which kernels numpy, BLAS, torch and MuJoCo's C library run.
@@ -79,33 +92,3 @@ def provenance(command: list[str] | None = None, **extra) -> dict:
         "versions": versions,
         **extra,
     }
-
-
-def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
-    """Write to a temporary file beside ``path`` and rename it over: readers never see half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    mode = "wb" if isinstance(data, bytes) else "w"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_json(path: str | os.PathLike, obj) -> None:
-    write_atomic(path, json.dumps(obj, indent=2, sort_keys=False, default=float) + "\n")
-
-
-def markdown_table(header: list[str], rows: list[list]) -> str:
-    line = lambda cells: "| " + " | ".join(str(c) for c in cells) + " |"
-    return "\n".join([line(header), line(["---"] * len(header)), *(line(r) for r in rows)])

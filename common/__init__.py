@@ -1,0 +1,12 @@
+"""Helpers shared by ``envs``, ``agents`` and ``bench``, at the bottom of the import graph.
+
+* ``common.io``: atomic file writes (``write_atomic``, ``write_json``, ``atomic_path``)
+  and ``markdown_table``;
+* ``common.provenance``: what a result was made from (``git_revision``, ``cpu_info``,
+  ``provenance``);
+* ``common.threads``: how many threads torch, numba and the BLAS/OpenMP runtimes use.
+
+Nothing here imports ``envs``, ``agents``, ``bench`` or ``lmt`` (``lmt`` stays standalone
+and has its own writer), and importing any of these modules loads neither numpy nor torch,
+so ``common.threads`` can run before them.
+"""

@@ -1,0 +1,54 @@
+"""How many threads a process computes on (machines of 2 cores, shared with other jobs).
+
+torch, numba and numpy's BLAS size their thread pools from environment variables when
+they load (``pin_env``; ``thread_env`` for a child process's environment), afterwards
+only through their own calls (``set_threads``). ``OMP_WAIT_POLICY=PASSIVE``
+(``passive_wait``) stops idle OpenMP threads spinning: with another busy process on 2
+cores, torch's throughput collapses otherwise (STACK.md).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+#: The variables that size OpenMP's, OpenBLAS's, MKL's, numba's and Accelerate's pools.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS")
+
+
+def passive_wait() -> None:
+    """``OMP_WAIT_POLICY=PASSIVE`` unless set; it counts only before torch is imported."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def thread_env(n: int = 1) -> dict[str, str]:
+    """The environment that starts every pool at ``n`` threads, waiting passively."""
+    return {**dict.fromkeys(THREAD_VARS, str(n)), "OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def pin_env(n: int = 1) -> None:
+    """Put ``thread_env(n)`` into ``os.environ`` where a variable is not set already (the
+    caller's setting wins). Call it before numpy, torch or numba is imported."""
+    for key, value in thread_env(n).items():
+        os.environ.setdefault(key, value)
+
+
+def set_threads(n: int, *, numba: bool = False) -> None:
+    """Run torch's intra-op work on ``n`` threads where this process has imported torch;
+    with ``numba=True``, numba's parallel loops too where it has imported numba.
+
+    Nothing is imported here: a library loaded later is sized by the environment
+    (``pin_env``). numba is asked for, not implied: setting its count launches its
+    threading layer, which starts threads and, with the OpenMP layer, makes a later
+    ``fork()`` abort.
+    """
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(n)
+    nb = sys.modules.get("numba") if numba else None
+    if nb is not None:
+        try:
+            nb.set_num_threads(n)
+        except ValueError:  # no threading layer loads, or n above the pool's fixed size
+            pass

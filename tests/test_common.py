@@ -1,0 +1,158 @@
+"""common: atomic writes (whole files only, ordinary permissions, no temporary left
+behind), provenance, thread pinning, and the import rule that keeps common at the bottom."""
+
+import ast
+import os
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.io import atomic_path, write_atomic, write_json
+from common.threads import THREAD_VARS, pin_env, set_threads, thread_env
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _mode_of_new_files() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def test_write_atomic_content_mode_and_no_leftovers(tmp_path):
+    path = tmp_path / "sub" / "table.md"
+    write_atomic(path, "a\n")
+    write_atomic(path, b"b\n")
+    assert path.read_bytes() == b"b\n"
+    assert stat.S_IMODE(path.stat().st_mode) == _mode_of_new_files()  # not mkstemp's 0600
+    write_json(tmp_path / "x.json", {"k": 1.5})
+    assert (tmp_path / "x.json").read_text() == '{\n  "k": 1.5\n}\n'
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == ["table.md", "x.json"]
+
+
+def test_write_atomic_keeps_the_old_file_when_writing_fails(tmp_path):
+    path = tmp_path / "keep.txt"
+    write_atomic(path, "old")
+    with pytest.raises(TypeError):
+        write_atomic(path, 12345)  # neither str nor bytes
+    assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["keep.txt"]
+
+
+def test_atomic_path_renames_on_success(tmp_path):
+    path = tmp_path / "new" / "fig.png"
+    with atomic_path(path) as tmp:
+        assert tmp.parent == path.parent and tmp != path and not path.exists()
+        tmp.write_bytes(b"png")
+    assert path.read_bytes() == b"png"
+    assert stat.S_IMODE(path.stat().st_mode) == _mode_of_new_files()
+    assert [p.name for p in path.parent.iterdir()] == ["fig.png"]
+
+
+def test_atomic_path_leaves_nothing_behind_on_an_error(tmp_path):
+    path = tmp_path / "fig.png"
+    with pytest.raises(RuntimeError, match="writer failed"):
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("writer failed")
+    assert list(tmp_path.iterdir()) == []  # no target, no temporary
+    path.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(path) as tmp:
+            raise RuntimeError("writer failed")
+    assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["fig.png"]
+
+
+def test_provenance_names_the_cpu_and_the_exact_code():
+    import re
+
+    from common.provenance import ISA_FLAGS, cpu_info, git_revision, provenance
+
+    cpu = cpu_info()
+    assert cpu["model"] and set(cpu["isa"]) <= set(ISA_FLAGS)
+    assert ("avx2" in cpu["isa"]) == ("avx2" in open("/proc/cpuinfo").read().split())
+    rev = git_revision()
+    # a clean tree: the commit; a dirty one: the commit and a hash of its diff
+    assert re.fullmatch(r"[0-9a-f]{40}(\+dirty\.[0-9a-f]{12})?", rev), rev
+    assert provenance(["x"])["machine"]["cpu"] == cpu
+
+
+def test_git_revision_finds_the_repository_from_any_directory(tmp_path, monkeypatch):
+    from common.provenance import git_changes, git_revision
+
+    here = git_revision()
+    monkeypatch.chdir(tmp_path)  # not a repository: git runs in common's own repository
+    assert git_revision() == here
+    assert isinstance(git_changes("common"), list)
+
+
+def test_thread_env_and_pin_env(monkeypatch):
+    env = thread_env(2)
+    assert env == {**{v: "2" for v in THREAD_VARS}, "OMP_WAIT_POLICY": "PASSIVE"}
+    for var in (*THREAD_VARS, "OMP_WAIT_POLICY"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    pin_env(1)
+    assert os.environ["OMP_NUM_THREADS"] == "1" and os.environ["NUMBA_NUM_THREADS"] == "1"
+    assert os.environ["MKL_NUM_THREADS"] == "3"  # a variable set already wins
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+
+
+def test_set_threads_sets_torch_where_imported():
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        set_threads(1)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_common_imports_nothing_heavy_and_set_threads_imports_nothing():
+    # A fresh interpreter: numba's threading layer, once launched, should not be in this
+    # process (with its OpenMP layer a later fork() aborts).
+    code = ("import sys, common, common.io, common.provenance, common.threads as t\n"
+            "t.set_threads(1, numba=True)\n"
+            "assert not {'numpy', 'torch', 'numba'} & set(sys.modules), sys.modules.keys()\n"
+            "import numba\n"
+            "t.set_threads(1, numba=True)\n"
+            "assert numba.get_num_threads() == 1\n")
+    env = dict(os.environ, NUMBA_NUM_THREADS="2")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+# ---------------------------------------------------------------- the import rule
+# Imports point one way: envs <- agents <- bench; lmt standalone; common at the bottom.
+PROJECT = {"common", "envs", "models", "agents", "lmt", "bench"}
+FORBIDDEN = {
+    "envs": {"agents", "bench", "lmt"},
+    "agents": {"bench", "lmt"},
+    "lmt": {"envs", "agents", "bench", "common"},
+    "common": PROJECT - {"common"},
+}
+
+
+def _imports(package: str):
+    """(file:line, imported top-level package) for every absolute import under ``package``,
+    including the ones inside functions."""
+    for path in sorted((REPO / package).rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:  # relative imports stay inside the package
+                continue
+            for name in names:
+                yield f"{path.relative_to(REPO)}:{node.lineno}", name.split(".")[0]
+
+
+@pytest.mark.parametrize("package", ["envs", "agents", "lmt", "common"])
+def test_imports_point_one_way(package):
+    bad = [f"{where} imports {top}" for where, top in _imports(package) if top in FORBIDDEN[package]]
+    assert not bad, "\n".join(bad)

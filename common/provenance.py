@@ -20,15 +20,21 @@ def _git(*args: str) -> bytes:
     return subprocess.run(["git", *args], cwd=_ROOT, capture_output=True, check=True).stdout
 
 
+#: What a revision names: every tracked file but the generated results. A result written
+#: under ``results/`` leaves the code clean for the next command of the same regeneration;
+#: results that are inputs (the start sets) carry their own SHA-256, recorded by their readers.
+_CODE = (".", ":(exclude)results")
+
+
 def git_revision() -> str:
-    """HEAD's hash; with ``+dirty.<hash>`` when tracked files differ from it, where <hash>
-    is the first 12 hex digits of the SHA-256 of ``git diff HEAD`` (so a result made from
-    uncommitted code still names the exact code, given the diff)."""
+    """HEAD's hash; with ``+dirty.<hash>`` when tracked files outside ``results/`` differ from
+    it, where <hash> is the first 12 hex digits of the SHA-256 of their ``git diff HEAD`` (so
+    a result made from uncommitted code still names the exact code, given the diff)."""
     try:
         rev = _git("rev-parse", "HEAD").decode().strip()
-        if not _git("status", "--porcelain", "--untracked-files=no").strip():
+        if not _git("status", "--porcelain", "--untracked-files=no", "--", *_CODE).strip():
             return rev
-        return f"{rev}+dirty.{hashlib.sha256(_git('diff', 'HEAD', '--binary')).hexdigest()[:12]}"
+        return f"{rev}+dirty.{hashlib.sha256(_git('diff', 'HEAD', '--binary', '--', *_CODE)).hexdigest()[:12]}"
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 

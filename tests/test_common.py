@@ -156,3 +156,29 @@ def _imports(package: str):
 def test_imports_point_one_way(package):
     bad = [f"{where} imports {top}" for where, top in _imports(package) if top in FORBIDDEN[package]]
     assert not bad, "\n".join(bad)
+
+
+def test_revision_is_dirty_for_code_changes_not_for_results(tmp_path, monkeypatch):
+    """A regeneration writes results/ one command after another: those writes leave the code's
+    revision clean; an edit anywhere else makes it ``+dirty.<hash of the diff>``."""
+    import subprocess
+
+    from common import provenance as pv
+
+    git = lambda *a: subprocess.run(["git", *a], cwd=tmp_path, check=True, capture_output=True)
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "r.json").write_text("{}\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    monkeypatch.setattr(pv, "_ROOT", tmp_path)
+    head = git("rev-parse", "HEAD").stdout.decode().strip()
+    assert pv.git_revision() == head
+    (tmp_path / "results" / "r.json").write_text('{"a": 1}\n')
+    assert pv.git_revision() == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    first = pv.git_revision()
+    assert first.startswith(head + "+dirty.") and len(first) == len(head) + 19
+    (tmp_path / "code.py").write_text("x = 3\n")
+    assert pv.git_revision() not in (first, head)  # the hash names the diff

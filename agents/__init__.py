@@ -1,4 +1,4 @@
-"""TorchRL PPO agent for AsvDocking (issue 4).
+"""TorchRL PPO agent for AsvDocking.
 
 * ``agents.load_policy(path)`` → ``Policy``: the deterministic policy tanh(μ) with the
   observation normalisation baked in; ``policy(obs)`` NumPy (B, 9) → (B, 5) in [-1, 1],
@@ -9,7 +9,7 @@
 * ``agents.DEFAULT_POLICY``: the policy shipped in the repository.
 
 Importing ``agents`` sets ``OMP_WAIT_POLICY=PASSIVE`` (unless set) before torch is
-imported: with 2 cores shared, torch's default busy-waiting collapses (STACK.md).
+imported: with 2 cores shared, torch's default busy-waiting collapses its throughput.
 """
 
 from pathlib import Path as _Path

@@ -4,8 +4,8 @@ Groups: ``env``, ``collector``, ``optim``, ``loss``, ``logging``, ``checkpoint``
 top-level ``seed`` (the only seed: Python, NumPy, torch and the vessels' start
 generators all derive from it, see ``agents.train.seed_everything``).
 
-The defaults are the recipe of the shipped policy (``agents/trained/config.json``, run
-s7-h-seed43): plain ``dockbench train`` trains it, with ``seed=43`` the shipped run's seed.
+The defaults are the recipe of the shipped policy (``agents/trained/config.json``): plain
+``dockbench train`` trains it, and ``seed=43`` is the shipped run's seed.
 Options the recipe leaves off (berth starts, box curriculum, std anneal, state-dependent
 std, warm start) stay because documented runs used them (``results/ppo/README.md``).
 
@@ -117,7 +117,7 @@ class EnvConfig:
     # inside a larger box, box_position0 m / box_heading0 deg / box_speed0 m/s, shrinking
     # linearly to the env's 3 m / 10° / 0.5 m/s over box_curriculum_frames (0 = off). Why: the
     # policies learned to station-keep ~11 m short of the berth, where the +50 is never seen
-    # (run s3-a-seed30 at 1.8 M frames: every start ends hovering there, stochastic or not).
+    # (every start ended hovering there, stochastic or not).
     box_curriculum_frames: int = 0
     box_position0: float = 12.0  # m
     box_heading0: float = 30.0  # deg
@@ -225,7 +225,7 @@ class LossConfig:
     # std_anneal_frames later (0 = off, the std is learned freely). Why: f1, f2 map [-1, 0, 1] to
     # [-70, 0, 100] kN, so zero-mean action noise pushes ahead on average (σ 0.37: +4.4 kN per
     # azimuth); the stochastic policy used that push for its last metres and tanh(μ) stalled
-    # ~10 m short of the berth (run s2-c-seed13: 64-82 % docked in training, 0-12 % deterministic).
+    # ~10 m short of the berth (64-82 % docked in training, 0-12 % deterministically).
     std_anneal_start: int = 0
     std_anneal_frames: int = 0
     final_log_std: float = -2.3  # σ 0.10 (bias +1.2 kN per azimuth)

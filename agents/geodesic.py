@@ -2,10 +2,10 @@
 
 Why: the env's progress term and the shaping's ``k_dist`` pull along the straight line to
 the berth. From a start in a slip behind Pir 1 or Pir 2 that line runs through the pier,
-and the shipped Euclidean-shaped policy crashed there (~15 % of starts lie behind the
-piers; most of its 19.7 % crashes). A potential on the distance *around* the obstacles,
-Φ = -k · G(p), pays for every metre along the way round instead (Ng et al. 1999: a
-potential changes the credit per step, not which policies are optimal).
+and a policy shaped by the straight-line pull crashes there (~15 % of starts lie behind
+the piers, and they make most of such a policy's crashes). A potential on the distance
+*around* the obstacles, Φ = -k · G(p), pays for every metre along the way round instead
+(Ng et al. 1999: a potential changes the credit per step, not which policies are optimal).
 
 G solves the eikonal equation |∇G| = c(p) on a grid with Dijkstra's algorithm on a
 16-neighbour stencil (edge lengths 1, √2, √5 cells: a path between two stencil

@@ -60,7 +60,7 @@ class GaussianHead(nn.Module):
     Why a state-dependent σ: the berth point lies 12 m off the quay face (about 7 m of hull
     clearance), and one σ for the whole harbour is either enough noise to explore 400 m of water or little enough not
     to bump the quay at the berth. A crash costs -50, so with one σ the stochastic policy
-    learned to keep off the quay and the deterministic one rested 3-16 m out (session 4).
+    learns to keep off the quay and the deterministic one rests 3-16 m out.
     With ``state_std`` the policy can be quiet beside the quay and noisy in open water. The
     layer starts at zero weights and bias ``init_log_std``: the initial policy is the same.
     The mean μ is the same 9 → 400 → 400 → 5 MLP either way (the policy file holds only it).

@@ -1,67 +1,79 @@
-"""Optional potential-based reward shaping for docking (a TorchRL transform; off by default).
+"""Optional reward shaping for docking: a TorchRL transform (``DockingShaping``) and its weights.
 
-Why: the env's own progress potential pulls straight at the berth point (0.1 /m);
-docking needs an aligned, slow approach that ends in a 3 m / 10° / 0.5 m/s box 7 m
-off the quay, and the last metres pay almost nothing per step. These terms reward
-exactly that, without changing which outcome counts as docked:
+``ShapingParams`` holds the weights; every weight is 0 by default, and then ``agents.train``
+does not add the transform. The training recipe sets them through ``env.shaping`` (its values are in
+``agents.config``). Docking needs an aligned, slow approach that ends in the env's
+3 m / 10° / 0.5 m/s box at the berth, about 7 m of hull clearance off the quay, and the
+env's own straight-line progress reward (0.1 /m) pays almost nothing per step over the
+last metres. The terms below reward that approach without changing which outcome
+counts as docked.
+
+Potential-based terms (Ng et al. 1999 with γ = 1)::
 
     Φ(s) = -k_dist · d_t - (k_heading · |ψ̃| / π + k_speed · U) · exp(-d_t / ℓ)
            - k_near · ℓ_near · (1 - exp(-d_t / ℓ_near)) - k_obstacle · exp(-d_o / ℓ_o)
            - k_geodesic · G(p)
-    r'   = r + scale · (Φ(s') - Φ(s))        (Ng et al. 1999 with γ = 1)
+    r'   = r + scale · (Φ(s') - Φ(s))
 
-with ``d_t`` the distance from the CG to a target ``offset`` metres from the
-berth point towards open water (the berth frame's +y, away from the quay), ψ̃ the
-heading error and U = |(u, v)| the speed, all read from the observation
-(paper eq. 2: the berth in the body frame is (x̃, ỹ), the berth frame's +y axis in
-the body frame is (-sin ψ̃, cos ψ̃)). Over an episode the terms sum to
-Φ(s_T) - Φ(s_0), so they cannot be farmed by circling.
+``d_t`` (m) is the distance from the CG to a target point ``offset`` m from the berth
+point towards open water (the berth frame's +y, away from the quay), ψ̃ (rad) the heading
+error, U = |(u, v)| (m/s) the speed and d_o (m) the hull's distance to the nearest
+obstacle, all read from the raw observation (paper eq. 2: the berth in the body frame is
+(x̃, ỹ), the berth frame's +y axis in the body frame is (-sin ψ̃, cos ψ̃)). Over an episode
+these terms sum to Φ(s_T) - Φ(s_0), so they cannot be farmed by circling.
 
-The last term pulls k_near per metre at the berth, fading beyond ℓ_near: without it
-the pull of the final metres (0.1-0.2 /m at 0.1-0.3 m/s, ~0.005 per step) was lost in
-the critic's noise and the deterministic policy parked 10-15 m off the berth (run
-s2-a-seed11 at 1.2 M frames).
+* **Distance pull** ``k_dist`` (1/m): the straight-line pull towards the target.
+* **Heading and speed near the berth** ``k_heading`` (per π rad of heading error),
+  ``k_speed`` (1/(m/s)), fading over ``length`` ℓ (m): arrive aligned and slow.
+* **Near-field pull** ``k_near`` (1/m at the berth), fading beyond ``near_length`` ℓ_near
+  (m). Why: the final metres pay 0.1-0.2 /m at 0.1-0.3 m/s, ~0.005 a step, which is lost
+  in the critic's noise; without this pull the deterministic policy parks 10-15 m off
+  the berth.
+* **Soft wall** ``k_obstacle`` (the potential at contact, d_o = 0), fading over
+  ``obstacle_length`` ℓ_o (m), before the hard one (contact = crash, -50). With
+  k_obstacle 2 and ℓ_o 5 m it pushes 0.27 /m at d_o = 2 m and costs 0.47 at the berth
+  (d_o = 7.2 m); it refunds what it took when the hull moves away. Without it the policy
+  scrapes the quay at 0.1-0.5 m/s 7-15 m from the berth.
+* **Geodesic pull** ``k_geodesic`` (1/m of path length, ``agents.geodesic``): G is the
+  cost-weighted path length from the CG to the berth through the water (the CG's position
+  p is recovered from x̃, ỹ, ψ̃ and the berth pose), on a grid of ``geodesic_resolution``
+  m, with a path cost rising by up to ``geodesic_penalty`` per metre within
+  ``geodesic_margin`` m of the obstacles (of the kinds in ``geodesic_margin_kinds``, all
+  when empty; faded out within ``geodesic_free_radius`` m of the berth); with ``geodesic_line_of_sight`` 1 it is
+  the straight-line distance wherever the berth is in sight. Used instead of the
+  straight-line pull (env ``c_progress`` and ``k_dist`` 0), it pays for every metre of the
+  detour out of the slips behind Pir 1 and Pir 2, where the straight line runs through the
+  pier.
 
-The obstacle term is a soft wall before the hard one (contact = crash, -50): with
-k_obstacle 2, ℓ_o 5 m it pushes 0.27 /m at d_o = 2 m, and costs 0.47 at the berth
-(d_o = 7.2 m); it refunds what it took when the hull moves away, so it cannot be farmed.
-Without it the policy scraped the quay at 0.1-0.5 m/s 7-15 m from the berth (run
-s2-c-seed13 at 4.4 M frames: 54 % crashes, most of them there).
+Two per-step costs are *not* potential-based, on purpose; they change which policies are
+optimal, never what counts as docked:
 
-The geodesic term (``agents.geodesic``) pulls along the way *round* the piers: G is the
-cost-weighted path length from the CG to the berth through the water (the CG's position
-p is recovered from x̃, ỹ, ψ̃ and the berth pose). Used instead of the straight-line pull
-(env ``c_progress`` and ``k_dist`` set to 0), it pays for every metre of the detour out of
-the slips behind Pir 1 and Pir 2, where the straight line runs through the pier.
+* **Linger cost** ``k_linger`` (per step), ``linger_length`` ℓ_linger (m)::
 
-The linger cost is *not* potential-based, on purpose: a cost per step
+      r' -= scale · k_linger · min(d_t', ℓ_linger) / ℓ_linger        (d_t' after the step)
 
-    r' -= k_linger · min(d_t', ℓ_linger) / ℓ_linger        (d_t' after the step)
+  k_linger per step beyond ℓ_linger (a time cost), fading to 0 at the target. Why: a
+  potential pays as much for a slow arrival as for a quick one, so nothing but the
+  discount asks for speed; without this cost a policy crawls the last 10 m at
+  0.1-0.2 m/s, docks after a median of 905 of the 1500 steps and times out 3-12 m off
+  the berth on some starts.
+* **Closing-speed cost** ``k_closing`` (per step per m/s), ``closing_time`` T_close (s)::
 
-that is k_linger per step beyond ℓ_linger (a time cost) and fades to 0 at the target. Why:
-the shipped s3-n policy crawled the last 10 m at 0.1-0.2 m/s (docking took a median 905 of
-the 1500 steps, 1 in 10 docked after step 1230, and 11 of 300 starts timed out within 30 m
-of the berth, 3-12 m off it): a potential pays the same for a slow arrival as for a quick
-one, so nothing but the discount asked for speed. This term changes which policies are
-optimal (towards docking sooner), never what counts as docked.
+      r' -= scale · k_closing · max(0, w' - d_o' / T_close),   w = u cos ψ̃_o + v sin ψ̃_o
 
-The closing cost is the second term that is not potential-based: a cost per step
+  on the speed w towards the nearest obstacle point above what would reach it in T_close
+  (10 s: 2 m/s at 20 m, 0.7 m/s at the berth's 7.2 m). Why: the soft wall takes back at
+  most k_obstacle whatever the speed, while a hull at 3 m/s needs tens of metres to stop
+  or turn; without this cost policies crash onto Pir 1's tip at 3-4 m/s. It asks for
+  braking, never for distance.
 
-    r' -= k_closing · max(0, w' - d_o' / T_close),   w = u cos ψ̃_o + v sin ψ̃_o
-
-on the speed w towards the nearest obstacle point above what would reach it in T_close
-seconds (10 s: 2 m/s at 20 m, 0.7 m/s at the berth's 7.2 m). Why: the GAE λ 0.98 policies
-(run s5-i-seed42) crashed 19 of 100 starts, most onto Pir 1's tip at 3-4 m/s, where the
-potential's soft wall takes back at most k_obstacle whatever the speed, while a hull at
-3 m/s needs tens of metres to stop or turn. The cost asks for braking, never for distance.
-
-Choosing the weights: the near-field terms grow as d_t shrinks, so unless the vessel
-is already aligned and slow they pull *away* from the berth by up to
-(k_heading + k_speed · U) / ℓ per metre. Keep that below the distance pull
-(env ``c_progress`` + ``k_dist``), or the potential has a barrier: with k_heading 5,
-k_speed 2, ℓ 20 m (run ppo-shape-seed1) the deterministic policy learned to hold an
-aligned pose 20-50 m off the berth and time out. k_heading 1, k_speed 0.5 keep the
-barrier under 0.1 /m against a 0.2 /m pull.
+Choosing the weights: the near-field heading and speed terms grow as d_t shrinks, so
+unless the vessel is already aligned and slow they pull *away* from the berth by up to
+(k_heading + k_speed · U) / ℓ per metre. Keep that below the distance pull (env
+``c_progress`` + ``k_dist``, or ``k_geodesic``), or the potential has a barrier: with
+k_heading 5, k_speed 2, ℓ 20 m the deterministic policy holds an aligned pose 20-50 m off
+the berth and times out. k_heading 1, k_speed 0.5 keep the barrier under 0.1 /m against a
+0.2 /m pull. ``scale`` multiplies every term.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """A native TorchRL env around the batched AsvDocking env (N vessels, one MuJoCo model).
 
 Why not ``GymWrapper``: it rejects gymnasium 1.x vector envs unless autoreset is
-DISABLED and costs ~158 µs a step against 63 µs raw (STACK.md). This class calls
+DISABLED and costs ~158 µs a step against 63 µs raw. This class calls
 ``AsvDockingVectorEnv`` (autoreset DISABLED) directly: batch_size ``[N]``, partial
 resets through TorchRL's ``"_reset"`` mask → ``reset(options={"reset_mask": ...})``.
 

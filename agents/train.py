@@ -11,7 +11,7 @@ Threads: ``OMP_WAIT_POLICY=PASSIVE`` is set before torch is imported
 the cores this process may use) while optimising. bf16 autocast of the learner
 (``optim.autocast_bf16``) is resolved once per run by ``resolve_autocast_bf16``.
 
-The defaults (``agents.config``) are the shipped policy's recipe (run s7-h-seed43).
+The defaults (``agents.config``) are the shipped policy's recipe.
 
 Usage::
 
@@ -30,7 +30,7 @@ import os
 
 from common.threads import passive_wait, set_threads
 
-passive_wait()  # before torch is imported (STACK.md)
+passive_wait()  # before torch is imported: it counts only then
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
@@ -258,7 +258,7 @@ class Trainer:
         from .torchrl_env import AsvDockingTorchEnv
 
         set_composite_lp_aggregate(False).set()
-        torch.distributions.Distribution.set_default_validate_args(False)  # TanhNormal.log_prob (STACK.md)
+        torch.distributions.Distribution.set_default_validate_args(False)  # TanhNormal.log_prob fails with validation on
         self.cfg, self.run_dir, self.command = cfg, Path(run_dir), command
         # Once per run (a resumed run resolves again, on the machine it resumes on).
         self.autocast_bf16, line = resolve_autocast_bf16(cfg.optim.autocast_bf16)

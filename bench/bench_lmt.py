@@ -1,7 +1,9 @@
 """Benchmark: our LinearModelTree against its peers on a random-MLP target.
 
-Issue 3, "The benchmark"; SPEC.md §5 ("Numbers to beat"); STACK.md ("Peers'
-reference timings", "Peers' quirks that a fair benchmark must handle").
+Goals, each PASS / FAIL from this run's rows (at the goal leaf count, 681 by default,
+on the largest training size): fit time ≤ scikit-learn CART's and ≥ 100× faster than
+linear-tree's, lower MAE than LightGBM's ``linear_tree`` and than linear-tree at equal
+leaves, and predict + explain ≤ 10 µs for one state, ≤ 0.5 µs per state batched.
 
 Target: a fixed random MLP of the paper's policy shape, 9 → 400 → 400 → 5
 (ReLU, ReLU, tanh out), torch's default initialisation after
@@ -59,8 +61,8 @@ import os
 
 from common.threads import pin_env, set_threads, thread_env
 
-# One thread everywhere, set before numpy/torch/numba load (STACK.md: torch at
-# 2 threads collapses when another process is busy). threadpoolctl below
+# One thread everywhere, set before numpy/torch/numba load (torch at 2 threads
+# collapses when another process is busy). threadpoolctl below
 # covers the case where numpy was imported first (bench.cli).
 pin_env(1)
 
@@ -160,7 +162,7 @@ class Settings:
 def default_lineartree_plan(samples, leaves, goal_leaves):
     """Depth ≈ log2(smallest leaf count) on every size; the two depths that
     bracket the goal leaf count on the smallest size only (linear-tree takes
-    ~400 s for 64 leaves on 1M samples here, STACK.md)."""
+    ~400 s for 64 leaves on 1M samples on a 2-core machine)."""
     lo = int(round(np.log2(min(leaves))))
     plan = [(lo, n) for n in samples]
     g_lo = int(np.floor(np.log2(goal_leaves)))
@@ -1047,7 +1049,7 @@ def _tie(r: float) -> str:
 
 
 def evaluate_goals(runner: Runner, extrap: list[dict]) -> list[dict]:
-    """Issue 3's goals, each from rows of this run (PASS / FAIL / MISSING).
+    """The benchmark's goals, each from rows of this run (PASS / FAIL / MISSING).
     Times are CPU seconds of one-thread fits (wall seconds in the detail)."""
     s, rows = runner.s, runner.rows
     n, L = max(s.samples), s.goal_leaves

@@ -12,7 +12,8 @@
    and writes ``results/benchmark.md`` + ``results/benchmark.json``: Table I on the
    policy's trajectories beside the paper's numbers, the same on the tree's own
    trajectories, docked / crashed / timeout rates, the crash gap beside the paper's
-   ≈ +3 points, the paired outcome table, and the goals of SPEC §5 with PASS / FAIL.
+   ≈ +3 points, the paired outcome table, and the goals (MAE ≤ 4 % of range per output, crash
+   gap ≤ +1 point, policy docking ≥ 95 % with crashes ≤ 2 %) with PASS / FAIL.
    Every rate, gap and MAE carries its 95 % interval (``common.stats``: Wilson for rates,
    Newcombe's paired interval for the gaps, an episode bootstrap for the MAE); a goal
    PASSes only when the whole interval meets it, FAILs only when the whole interval
@@ -40,7 +41,7 @@ from bench import scores as scores_lib
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_LEAVES = 681
-#: Paper's crash-rate gap (tree − policy) on its random starts, points (SPEC §5).
+#: Paper's crash-rate gap (tree − policy) on its random starts, points.
 PAPER_CRASH_GAP = 3.0
 #: The paper's setting for the distillation; everything else is DistillConfig's default, except the
 #: per-round check batch (diagnostics only, ~30 s a round here): the 1000 fixed starts score the tree.
@@ -87,7 +88,7 @@ def _verdict(ci, goal: float, margin: str, below: bool = True) -> str:
 
 
 def goals_md(sc: dict) -> str:
-    """SPEC §5's goals for this run with their 95 % intervals: PASS only when the whole interval meets
+    """The benchmark's goals for this run with their 95 % intervals: PASS only when the whole interval meets
     the goal, FAIL (with the margin of the point estimate) only when the whole interval misses it."""
     from common.io import markdown_table
 
@@ -137,7 +138,7 @@ def report_md(sc: dict, info: dict, prov: dict) -> str:
         f"Tree: {tree['n_leaves']} leaves (max {tree['max_leaves']}, the paper's 681), depth "
         f"{tree['depth_min']}-{tree['depth_max']}, fitted on {tree['n_fit']:,} states after "
         f"{tree['rounds']} data rounds (`{_rel(info['run_dir'])}`).", "",
-        "## Goals (SPEC §5)", "", goals_md(sc), "",
+        "## Goals", "", goals_md(sc), "",
     ]
     body = scores_lib.to_markdown(sc).split("\n", 1)[1]  # its sections, without its title
     tail = [

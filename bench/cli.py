@@ -20,7 +20,7 @@ from __future__ import annotations
 from common.threads import passive_wait
 
 # Before anything imports torch: with another busy process on 2 cores, OpenMP's spinning
-# threads collapse torch's throughput (STACK.md); passive waiting avoids it.
+# threads collapse torch's throughput; passive waiting avoids it.
 passive_wait()
 
 import argparse  # noqa: E402

@@ -1,4 +1,4 @@
-"""LMT against other explainers (issue 6): eq. 8 beside Kernel SHAP, LIME and Integrated Gradients.
+"""LMT against other explainers: eq. 8 beside Kernel SHAP, LIME and Integrated Gradients.
 
 On states the policy visits from the fixed starts (``results/starts/<env>.json``), each method
 explains each of the 5 outputs (f1, f2, f3, α1, α2; normalised actions in [-1, 1]):

@@ -629,7 +629,7 @@ def _check_backend(backend: str) -> None:
 
 
 # Set in every Ray worker process before it imports torch / numba: one thread each, and no
-# spinning OpenMP threads (2-core machines; see ../shared/STACK.md "Threads on 2 cores").
+# spinning OpenMP threads (on 2-core machines a busy neighbour collapses torch's throughput otherwise).
 RAY_WORKER_ENV = thread_env(1)
 
 

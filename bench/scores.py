@@ -37,14 +37,14 @@ import numpy as np
 PAPER_ORDER = (0, 1, 3, 4, 2)
 OUTPUTS = ("f1", "f2", "f3", "alpha1", "alpha2")
 LABELS = {"f1": "f1 (kN)", "f2": "f2 (kN)", "f3": "f3 (kN)", "alpha1": "α1 (deg)", "alpha2": "α2 (deg)"}
-#: The paper's Table I (681 leaves): MAE, error std, in kN / deg (SPEC §5).
+#: The paper's Table I (681 leaves): MAE, error std, in kN / deg.
 PAPER_TABLE_I = {"f1": (15.84, 25.6), "f2": (14.23, 21.7), "alpha1": (16.61, 23.49), "alpha2": (13.75, 20.62),
                  "f3": (9.08, 15.9)}
 OUTCOMES = ("docked", "crashed", "timeout")
 DEFAULT_CUT = 800
 #: Episode-bootstrap resamples and seed for the MAE intervals (fixed: a rescoring gives the same interval).
 N_BOOT, BOOT_SEED = 2000, 0
-#: The SPEC §5 goal on the crash gap, tree − policy, points.
+#: The benchmark's goal on the crash gap, tree − policy, points (the paper's gap is ≈ +3).
 CRASH_GAP_GOAL = 1.0
 
 

@@ -4,7 +4,8 @@ torch, numba and numpy's BLAS size their thread pools from environment variables
 they load (``pin_env``; ``thread_env`` for a child process's environment), afterwards
 only through their own calls (``set_threads``). ``OMP_WAIT_POLICY=PASSIVE``
 (``passive_wait``) stops idle OpenMP threads spinning: with another busy process on 2
-cores, torch's throughput collapses otherwise (STACK.md).
+cores, torch's throughput collapses otherwise (batch-1 inference at 2 threads: 33 µs
+becomes 8-17 ms).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Why: suite variants (another harbour, another berth, several hulls for the
 batched env, disturbances) are generated from data, not copied XML. Models are
 built with ``mujoco.MjSpec`` and stepped with raw ``mujoco`` (dm_control's
-``Physics`` costs ~2.5× per step, ../shared/STACK.md).
+``Physics.step()`` costs ~2.5× a raw ``mj_step``).
 
 Names in the built model
 ------------------------

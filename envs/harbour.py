@@ -1,7 +1,7 @@
 """Harbours as data: obstacle outlines, their convex decomposition, berths, water.
 
-Why this module exists: MuJoCo collides a mesh as its convex hull (see
-../shared/STACK.md), so a non-convex quay must be split into convex pieces
+Why this module exists: MuJoCo collides a mesh as its convex hull (a box
+inside the notch of a U-shaped mesh reports contacts), so a non-convex quay must be split into convex pieces
 before it becomes collision geometry. Everything here is pure Python/NumPy:
 the MJCF is built from this data by :mod:`envs.compose`, and the geometry
 helpers (point-in-polygon, signed distance, navigability) are an independent
@@ -66,7 +66,7 @@ __all__ = [
 # berthing phase; the mooring phase's last sideways push onto the fenders, which the
 # paper leaves out, starts here). Chosen so that no pose inside the docking tolerance
 # box (envs.task: 3 m, 10°) touches the quay, with margin: by the conservative
-# HULL_BOX, half of Gunnerus's 9.6 m beam (SPEC vessel data) + 3.0 m position
+# HULL_BOX, half of Gunnerus's 9.6 m beam (envs.vessel) + 3.0 m position
 # tolerance + 19.3 m (CG to stem) · sin 10° (3.35 m) = 11.15 m, rounded up to 12 m;
 # the real hull (pointed bow) then clears the quay by ≥ 2.26 m everywhere in the box
 # (tests/test_compose.py). A 5.5 m standoff (0.7 m fender gap) put the tolerance box

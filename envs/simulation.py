@@ -8,7 +8,7 @@ each other, only with the harbour), the hydrodynamics from
 
 Stepping uses raw ``mj_step1``/``mj_step2`` around the hydrodynamic forces
 (no global ``mjcb_passive``), with indices resolved once by name
-(dm_control's named access costs ~5x plain indexing, STACK.md). After the
+(dm_control's named access costs ~5x plain indexing). After the
 substeps of a control step, ``mj_kinematics`` + ``mj_collision`` refresh geom
 poses and contacts so that the observation describes the state the agent
 sees. ``mj_forward`` is never called mid-episode: it would rewrite derived

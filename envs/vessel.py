@@ -33,7 +33,7 @@ def _f(default, unit: str, source: str):
     return field(default=default, metadata={"unit": unit, "source": source})
 
 
-_SRC_SIMVAL = "SPEC vessel data: Gunnerus manoeuvring model, validated in the SimVal project"
+_SRC_SIMVAL = "Gunnerus manoeuvring model (before the 2015 elongation), validated in the SimVal project"
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class AddedMass:
 
 # --- damping calibration (the numbers the Damping defaults are computed from) ---
 KNOT = 1852.0 / 3600.0  # m/s
-TOP_SPEED = 12.5 * KNOT  # 6.4306 m/s: SPEC "top speed about 12-13 knots", middle value
+TOP_SPEED = 12.5 * KNOT  # 6.4306 m/s: Gunnerus's top speed, about 12-13 knots, middle value
 SURGE_TIME_CONSTANT = 50.0  # s, assumed low-speed surge decay (m - X_udot)/(-X_u)
 SWAY_TIME_CONSTANT = 25.0  # s, assumed (m - Y_vdot)/(-Y_v)
 YAW_TIME_CONSTANT = 5.0  # s, assumed (I_z - N_rdot)/(-N_r)
@@ -136,13 +136,13 @@ class Damping:
 
 @dataclass(frozen=True)
 class Thrusters:
-    """Thruster layout (body frame, from the CG) and limits (paper eq. 1, SPEC)."""
+    """Thruster layout (body frame, from the CG; Gunnerus data) and limits (paper eq. 1)."""
 
-    azimuth_x: float = _f(-13.22, "m", "SPEC / paper Fig. 1: both azimuths")
-    port_azimuth_y: float = _f(+2.7, "m", "SPEC (±2.7 m); port is +y in this project's body frame")
-    starboard_azimuth_y: float = _f(-2.7, "m", "SPEC (±2.7 m)")
-    bow_x: float = _f(18.28, "m", "SPEC / paper Fig. 1: bow tunnel thruster")
-    propeller_diameter: float = _f(1.9, "m", "SPEC: azimuth propellers (drawing only)")
+    azimuth_x: float = _f(-13.22, "m", "Gunnerus data / paper Fig. 1: both azimuths")
+    port_azimuth_y: float = _f(+2.7, "m", "Gunnerus data (±2.7 m); port is +y in this project's body frame")
+    starboard_azimuth_y: float = _f(-2.7, "m", "Gunnerus data (±2.7 m)")
+    bow_x: float = _f(18.28, "m", "Gunnerus data / paper Fig. 1: bow tunnel thruster")
+    propeller_diameter: float = _f(1.9, "m", "Gunnerus data: azimuth propellers (drawing only)")
     azimuth_thrust_min: float = _f(-70e3, "N", "paper eq. 1: f1, f2 in [-70, 100] kN")
     azimuth_thrust_max: float = _f(100e3, "N", "paper eq. 1")
     bow_thrust_max: float = _f(50e3, "N", "paper eq. 1: f3 in [-50, 50] kN; +f3 pushes the bow to port")
@@ -173,8 +173,8 @@ class ActuatorResponse:
 class Wind:
     """Wind load data; model of Fossen (2021) §10.1 (C_X = -c_x cos γ, C_Y = c_y sin γ, C_N = c_n sin 2γ)."""
 
-    lateral_area: float = _f(172.0, "m^2", "SPEC vessel data: A_L")
-    frontal_area: float = _f(81.0, "m^2", "SPEC vessel data: A_F")
+    lateral_area: float = _f(172.0, "m^2", "Gunnerus data: A_L")
+    frontal_area: float = _f(81.0, "m^2", "Gunnerus data: A_F")
     length_oa: float = _f(31.25, "m", "NTNU R/V Gunnerus specification (moment arm L_oa)")
     c_x: float = _f(0.70, "-", "Fossen (2021) §10.1: c_x in 0.50-0.90 for ships, middle")
     c_y: float = _f(0.825, "-", "Fossen (2021) §10.1: c_y in 0.70-0.95, middle")
@@ -185,7 +185,7 @@ class Wind:
 class Environment:
     """Fluid properties."""
 
-    rho_water: float = _f(1025.0, "kg/m^3", "SPEC vessel data (sea water)")
+    rho_water: float = _f(1025.0, "kg/m^3", "Gunnerus data (sea water)")
     rho_air: float = _f(1.225, "kg/m^3", "ISA sea level, 15 degC")
 
 

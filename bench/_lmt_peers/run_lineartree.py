@@ -12,7 +12,7 @@ Usage (argv is a single JSON object, written by bench_lmt):
         "min_samples_leaf": 20, "max_bins": 25, "pred_out": "...npy",
         "json_out": "...json"}'
 
-Fairness handling (STACK.md "Peers' quirks"):
+Fairness handling:
 * Y is standardised per output and multiplied by ``y_gain`` before fitting,
   and predictions are mapped back. linear-tree rounds every split loss to
   5 decimals, so with raw tanh outputs (errors 1e-3..1e-5 deep in the tree)

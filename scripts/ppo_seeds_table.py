@@ -35,7 +35,9 @@ def _verdict(docked, crashed) -> str:
         return "PASS"
     if dhi < GOAL_DOCKED or clo > GOAL_CRASHED:
         return "FAIL"
-    return "within noise" if d >= GOAL_DOCKED and c <= GOAL_CRASHED else "FAIL (point estimate)"
+    # the interval spans a goal: not met, and not shown missed either
+    return "within noise (point meets it)" if d >= GOAL_DOCKED and c <= GOAL_CRASHED else \
+        "within noise (point misses it)"
 
 
 def _cell(ev: dict) -> tuple[str, dict]:
@@ -54,7 +56,8 @@ def run_row(run: Path) -> dict:
     sel = json.loads((run / "selection.json").read_text())
     row = {"run": run.name, "seed": cfg["seed"], "frames": int(prog[-1]["frames"]),
            "train_wall_s": float(prog[-1]["wall_s"]), "invocation_wall_s": float((run / "TRAINED").read_text()),
-           "bf16": (cfg.get("resolved") or {}).get("autocast_bf16"), "threads": cfg["optim"]["threads"],
+           "bf16": ((cfg.get("resolved") or {}).get("optim.autocast_bf16") or {}).get("used"),
+           "threads": cfg["optim"]["threads"],
            "selected": Path(sel["selected"]).name}
     for which in ("policy", "selected_policy"):
         ev = json.loads((run / f"eval_1000_{which}.json").read_text())
@@ -87,11 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     md = "\n".join([
         "# The shipped PPO recipe over training seeds", "",
         "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time on "
-        f"{cpu['model']} ({', '.join(cpu['isa'])}; bf16 autocast {rows[0]['bf16'] if rows else '?'}, "
+        f"{cpu['model']} ({', '.join(cpu['isa'])}; bf16 autocast {'on' if rows and rows[0]['bf16'] else 'off'}, "
         f"{rows[0]['threads'] if rows else '?'} learner threads). The file to ship is chosen by "
         "`agents.select` on 300 selection starts (seed 50000); every file is scored on the 1000 test "
         "starts (seed 100000): docked / crashed / timeout in %, with 95 % Wilson intervals. Goal: "
-        "≥ 95 % docked and ≤ 2 % crashed, PASS only when the whole interval meets it.", "",
+        "≥ 95 % docked and ≤ 2 % crashed, PASS only when the whole interval meets it. Wall time is "
+        "the run's own clock (`progress.csv`): other jobs on the same cores slow it.", "",
         markdown_table(["run", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
                         "selected: goal"], body), "",
         f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(str(r['seed']) for r in rows)}` then "

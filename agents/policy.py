@@ -10,21 +10,17 @@ revision, latest evaluation.
 from __future__ import annotations
 
 import io
-import re
 from pathlib import Path
 
 import numpy as np
 import torch
 
+import envs
+
 from .inference import ExactForward
 from .models import ACT_DIM, OBS_DIM, DeterministicPolicy, build_mlp
 
 POLICY_FORMAT = "dockbench-policy/1"
-
-
-def env_version(env_id: str) -> int:
-    m = re.search(r"-v(\d+)$", env_id)
-    return int(m.group(1)) if m else -1
 
 
 def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale: torch.Tensor, *,
@@ -37,7 +33,7 @@ def save_policy(path: str | Path, mlp: torch.nn.Module, loc: torch.Tensor, scale
     payload = {
         "format": POLICY_FORMAT,
         "env_id": env_id,
-        "env_version": env_version(env_id),
+        "env_version": envs.env_version(env_id),
         "env_config": env_config,
         "config": train_config,
         "frames": int(frames),

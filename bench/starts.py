@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+import envs
+
 FORMAT = "dockbench-starts/1"
 EVAL_SEED = 1_000_000
 N_STARTS = 1000
@@ -65,13 +67,6 @@ def docking_config(env_id: str) -> dict:
     if env_id not in envs.VARIANTS:
         raise ValueError(f"unknown env id {env_id!r}; known: {sorted(envs.VARIANTS)}")
     return _jsonable(DockingConfig.from_kwargs(**envs.VARIANTS[env_id]))
-
-
-def env_version(env_id: str) -> int:
-    tail = env_id.rsplit("-v", 1)
-    if len(tail) != 2 or not tail[1].isdigit():
-        raise ValueError(f"env id {env_id!r} has no -v<N> version suffix")
-    return int(tail[1])
 
 
 def sha256(starts: np.ndarray) -> str:
@@ -120,7 +115,7 @@ def generate(env_id: str, n: int = N_STARTS, seed: int = EVAL_SEED, command: lis
 
     starts = draw(env_id, n, seed)
     return {
-        "format": FORMAT, "env_id": env_id, "env_version": env_version(env_id), "n": int(n), "seed": int(seed),
+        "format": FORMAT, "env_id": env_id, "env_version": envs.env_version(env_id), "n": int(n), "seed": int(seed),
         "rule": RULE, "docking_config": docking_config(env_id), "columns": list(COLUMNS), "units": list(UNITS),
         "starts": starts.tolist(), "starts_sha256": sha256(starts), "provenance": provenance(command),
     }
@@ -170,7 +165,7 @@ def load(path_or_env_id: str | Path, *, check_config: bool = True) -> StartSet:
     if missing:
         raise ValueError(f"{p}: missing fields {missing}")
     env_id = obj["env_id"]
-    if env_version(env_id) != obj["env_version"]:
+    if envs.env_version(env_id) != obj["env_version"]:
         raise ValueError(f"{p}: env_version {obj['env_version']} does not match the id {env_id!r}")
     seed = obj["seed"]
     if not isinstance(seed, int) or seed < 0:

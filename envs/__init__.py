@@ -35,6 +35,15 @@ for _id, _kwargs in VARIANTS.items():
                       vector_entry_point="envs.batched:AsvDockingVectorEnv")
 
 
+def env_version(env_id: str) -> int:
+    """N of an id ending in ``-v<N>`` (recorded beside policies and start sets, so that a file
+    made for one version of an env is not read as another's); ValueError without one."""
+    tail = env_id.rsplit("-v", 1)
+    if len(tail) != 2 or not tail[1].isdigit():
+        raise ValueError(f"env id {env_id!r} has no -v<N> version suffix")
+    return int(tail[1])
+
+
 def make_vec(num_envs: int, env_id: str = "AsvDocking-v0", **kwargs):
     """The batched env (many hulls in one MuJoCo model) for a registered id."""
     from .batched import AsvDockingVectorEnv
@@ -44,4 +53,4 @@ def make_vec(num_envs: int, env_id: str = "AsvDocking-v0", **kwargs):
     return AsvDockingVectorEnv(num_envs, **{**VARIANTS[env_id], **kwargs})
 
 
-__all__ = ["VARIANTS", "make_vec"]
+__all__ = ["VARIANTS", "env_version", "make_vec"]

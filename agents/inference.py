@@ -46,25 +46,16 @@ _INV_LN2 = 1.4426950408889634
 _JIT = dict(cache=True, nogil=True)  # no fastmath: every + and × rounds on its own, in order
 
 
+#: 1/16!, 1/15!, …, 1/2!, 1/1!: the Taylor coefficients of (e^r − 1)/r, highest first (Horner).
+_EXPM1_COEF = tuple(1.0 / math.factorial(k) for k in range(16, 0, -1))
+
+
 @numba.njit(**_JIT)
 def _expm1_small(r: float) -> float:
     """e^r − 1 for |r| ≤ ln 2 / 2 (Taylor to r^16: truncation < 1e-19 relative)."""
-    p = 1.0 / 20922789888000.0  # 1/16!
-    p = p * r + 1.0 / 1307674368000.0
-    p = p * r + 1.0 / 87178291200.0
-    p = p * r + 1.0 / 6227020800.0
-    p = p * r + 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r + 1.0
+    p = _EXPM1_COEF[0]
+    for c in _EXPM1_COEF[1:]:
+        p = p * r + c
     return p * r
 
 

@@ -438,7 +438,7 @@ def compare_md(res: dict) -> str:
 
 
 def _pooled_crash_tie(out: Path, a: list[dict], b: list[dict]) -> str:
-    """"tied" / "" (worse) / "n/a": A's crash rate against B's over the seeds both ran, start by start.
+    """"tied" / "worse" / "n/a": A's crash rate against B's over the seeds both ran, start by start.
 
     Each seed's trees ran from the same starts, so (seed, start) pairs are the paired units.
     Two single cells are paired start by start whatever their seeds.
@@ -462,11 +462,11 @@ def _pooled_crash_tie(out: Path, a: list[dict], b: list[dict]) -> str:
     if not xa:
         return "n/a"
     lo, hi = stats.paired_rate_difference(np.concatenate(xa), np.concatenate(xb))["ci"]
-    return "tied" if lo <= 0 <= hi else ""
+    return "tied" if lo <= 0 <= hi else "worse"
 
 
 def _ties(out: Path | None, groups: dict) -> dict:
-    """{key: "best" / "tied" / "" / "n/a"} per env: each group against the group of lowest mean crash gap."""
+    """{key: "best" / "tied" / "worse" / "n/a"} per env: each group against the group of lowest mean crash gap."""
     marks = {}
     by_env: dict = {}
     for key, g in groups.items():

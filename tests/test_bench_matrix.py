@@ -271,9 +271,9 @@ def test_summary_aggregates_over_seeds_and_marks_ties_with_the_best(quick, tmp_p
     assert by_leaves[8][2] == f"{m:.2f} [{lo:.2f}, {hi:.2f}]"
     assert by_leaves[32][2] == "2.00 [n/a: 1 seed]"
     # 4 leaves: lowest mean gap = best; 8 and 32 (against seed 0 only) within noise; 16 worse
-    assert [by_leaves[k][-1] for k in (4, 8, 16, 32)] == ["best", "tied", "", "tied"]
+    assert [by_leaves[k][-1] for k in (4, 8, 16, 32)] == ["best", "tied", "worse", "tied"]
     cells = {(int(r[4]), int(r[1])): r for r in _table(md, "## Cells")}
-    assert cells[(8, 0)][-3] == "tied" and cells[(16, 1)][-3] == "" and cells[(4, 0)][-3] == "best"
+    assert cells[(8, 0)][-3] == "tied" and cells[(16, 1)][-3] == "worse" and cells[(4, 0)][-3] == "best"
     # without the matrix folder the ties cannot be judged
     assert "n/a" in mx.summary_md(spec, rows, PROV)
 
@@ -306,6 +306,6 @@ def test_a_consistent_small_difference_is_not_a_tie(tmp_path, quick):
     template = _rows(root / "quick" / "cells.csv")[0]
     rows = _synthetic(tmp_path, template, {4: [10, 10, 10], 8: [11, 12, 13]}, [0, 1, 2])
     by_leaves = {int(r[3]): r[-1] for r in _table(mx.summary_md(spec, rows, PROV, tmp_path), "## Settings over seeds")}
-    assert by_leaves == {4: "best", 8: ""}
+    assert by_leaves == {4: "best", 8: "worse"}
     with pytest.raises(ValueError, match="unknown cell"):  # not in a cells.csv here: refused by name
         mx.compare_cells(tmp_path, rows[0]["cell"], rows[3]["cell"])

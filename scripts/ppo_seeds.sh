@@ -3,7 +3,8 @@
 # train each seed (resuming an interrupted run), pick its checkpoint with agents.select on
 # the 300 selection starts, then score the final and the selected file on the 1000 test
 # starts (seed 100000). Seeds run one at a time, so each has the machine to itself.
-# Usage: bash scripts/ppo_seeds.sh [SEED ...]   (default 44 45 46); table: python -m agents.seeds
+# Usage: bash scripts/ppo_seeds.sh [SEED ...]   (default 44 45 46)
+# Table: python scripts/ppo_seeds_table.py runs/recipe-seed44 ... (results/ppo/seeds.md)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python

@@ -105,7 +105,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                       for i, s in enumerate(given)]
         if starts is not None:
             # every given start of every model is checked before any hull is reset, so a
-            # refused start leaves all vessels as they were
+            # refused start leaves all vessels as they were (the resets below skip the check)
             for sl, ep in zip(self.slices, self.chunks):
                 ep.check_starts([(int(h), starts[h + sl.start]) for h in np.flatnonzero(mask[sl])
                                  if starts[h + sl.start] is not None])
@@ -147,17 +147,18 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
 
     def _reset_chunk(self, ep, hulls: np.ndarray, glob: np.ndarray, starts=None):
         """Reset ``hulls`` (chunk-local; global ``glob``) of one chunk, drawing random starts
-        within each vessel's max start distance (set_max_start_distance)."""
+        within each vessel's max start distance (set_max_start_distance); given starts are checked by
+        ``reset`` before any chunk is reset."""
         limits = getattr(self, "_max_start", None)
         if limits is None or starts is not None and all(s is not None for s in starts):
-            return ep.reset(hulls, [self._rngs[h] for h in glob], starts)
+            return ep.reset(hulls, [self._rngs[h] for h in glob], starts, checked=True)
         lo = ep.start_kwargs["min_distance"]
         sensed = None
         for value in np.unique(limits[glob]):
             pick = limits[glob] == value
             ep.start_kwargs["max_distance"] = float(max(value, lo + 1.0))
             sensed = ep.reset(hulls[pick], [self._rngs[h] for h in glob[pick]],
-                              None if starts is None else [s for s, k in zip(starts, pick) if k])
+                              None if starts is None else [s for s, k in zip(starts, pick) if k], checked=True)
         return sensed
 
     def poses(self) -> np.ndarray:

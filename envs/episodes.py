@@ -194,13 +194,15 @@ class DockingEpisodes:
                 dict(sim.control_dims, max_steps=self.max_episode_steps, nparam=len(task.params)),
                 sim.control_scalars)
 
-    def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None) -> dict:
+    def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None, *,
+              checked: bool = False) -> dict:
         """Start episodes of ``hulls``: at ``starts[k]`` where given, else drawn from ``rngs[k]``.
 
-        Given starts are all checked first (``check_starts``): if one is refused, nothing
-        has changed. Drawn starts pass the same check by construction.
+        Given starts are all checked first (``check_starts``; ``checked=True``: the caller has
+        just done so): if one is refused, nothing has changed. Drawn starts pass the same check
+        by construction.
         """
-        if starts is not None:
+        if starts is not None and not checked:
             self.check_starts([(int(h), s) for h, s in zip(hulls, starts) if s is not None])
         for k, h in enumerate(hulls):
             start = None if starts is None else starts[k]

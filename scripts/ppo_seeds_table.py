@@ -21,31 +21,27 @@ sys.path.insert(0, str(ROOT))
 GOAL_DOCKED, GOAL_CRASHED = 0.95, 0.02
 
 
-def _rate(ev: dict, key: str) -> tuple[float, tuple[float, float]]:
-    from common.stats import wilson
+def _verdict(ev: dict) -> str:
+    """PASS / FAIL / within noise on both goals, by ``bench.scores.verdict`` on the Wilson intervals."""
+    from bench.scores import verdict
 
-    n = int(ev["episodes"])
-    rate = float(ev[f"{key}_rate"])
-    return rate, wilson(round(rate * n), n)
-
-
-def _verdict(docked, crashed) -> str:
-    (d, (dlo, dhi)), (c, (clo, chi)) = docked, crashed
-    if dlo >= GOAL_DOCKED and chi <= GOAL_CRASHED:
+    v = (verdict(ev["success_ci"], GOAL_DOCKED, below=False), verdict(ev["crash_ci"], GOAL_CRASHED))
+    if v == ("met", "met"):
         return "PASS"
-    if dhi < GOAL_DOCKED or clo > GOAL_CRASHED:
+    if "not met" in v:
         return "FAIL"
     # the interval spans a goal: not met, and not shown missed either
-    return "within noise (point meets it)" if d >= GOAL_DOCKED and c <= GOAL_CRASHED else \
-        "within noise (point misses it)"
+    point = ev["success_rate"] >= GOAL_DOCKED and ev["crash_rate"] <= GOAL_CRASHED
+    return f"within noise (point {'meets' if point else 'misses'} it)"
 
 
 def _cell(ev: dict) -> tuple[str, dict]:
-    docked, crashed = _rate(ev, "success"), _rate(ev, "crash")
+    """(text, record) of one evaluation (``agents.evaluate`` JSON, with its Wilson intervals)."""
+    docked, crashed = (ev["success_rate"], tuple(ev["success_ci"])), (ev["crash_rate"], tuple(ev["crash_ci"]))
     timeout = float(ev["timeout_rate"])
     pct = lambda r: f"{100 * r[0]:.1f} [{100 * r[1][0]:.1f}, {100 * r[1][1]:.1f}]"
     row = {"docked": docked[0], "docked_ci": docked[1], "crashed": crashed[0], "crashed_ci": crashed[1],
-           "timeout": timeout, "verdict": _verdict(docked, crashed)}
+           "timeout": timeout, "verdict": _verdict(ev)}
     return f"{pct(docked)} / {pct(crashed)} / {100 * timeout:.1f}", row
 
 

@@ -151,6 +151,7 @@ def test_batch_size_and_workers_change_no_episode(fixed):
     st = fixed.starts[list(range(61)) + [753, 660, 872, 592, 743, 201, 281, 455, 497]]
     runs = {b: ev.run(ENV, st, shipped, batch=b, env_kwargs=kw, drive_name="policy") for b in (1, 3, 64, 1000)}
     runs["2 workers"] = ev.run(ENV, st, shipped, batch=64, env_kwargs=kw, drive_name="policy", workers=2)
+    ev.shutdown_pool()  # not left to interpreter exit, where its manager thread finds modules gone
     base = runs[64]
     assert set(base.outcome_names()) == {"docked", "crashed", "timeout"} and base.meta["batch"] == 64
     for name, ro in runs.items():

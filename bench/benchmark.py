@@ -34,10 +34,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from bench import evaluate as ev
 from bench import scores as scores_lib
+from bench.exactness import tree_digest
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_LEAVES = 681
@@ -156,12 +155,8 @@ def exact_record(ro_p, ro_t, tree, prov: dict, previous: Path | None = None) -> 
     """Digests of both runs and the tree, each run's outcomes (one letter a start), the CPU,
     and how they compare with the record in ``previous`` (the benchmark JSON this run
     replaces, perhaps made on another CPU): how many of the starts changed outcome."""
-    h = hashlib.sha256()
-    for a in (tree.feature_, tree.threshold_, tree.children_left_, tree.children_right_, tree.coef_,
-              tree.intercept_):
-        h.update(np.ascontiguousarray(a).tobytes())
     rec = {"cpu": prov["machine"]["cpu"], "git_revision": prov["git_revision"],
-           "policy_run_digest": ro_p.digest(), "tree_run_digest": ro_t.digest(), "tree_digest": h.hexdigest(),
+           "policy_run_digest": ro_p.digest(), "tree_run_digest": ro_t.digest(), "tree_digest": tree_digest(tree),
            "policy_outcomes": ro_p.outcome_string(), "tree_outcomes": ro_t.outcome_string()}
     old = None
     if previous is not None and Path(previous).is_file():

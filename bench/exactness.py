@@ -51,10 +51,22 @@ def _kernel_settings() -> dict[str, dict[str, str]]:
     return out
 
 
-def _one_run(n_starts: int, leaves: int) -> dict:
-    """Policy run, tree fit on its states, tree run: digests of each (in this process)."""
+def tree_digest(tree) -> str:
+    """SHA-256 of a fitted ``LinearModelTree``'s structure, thresholds and leaf models: equal
+    digests are the same tree to the last bit."""
     import hashlib
 
+    import numpy as np
+
+    h = hashlib.sha256()
+    for a in (tree.feature_, tree.threshold_, tree.children_left_, tree.children_right_, tree.coef_,
+              tree.intercept_):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def _one_run(n_starts: int, leaves: int) -> dict:
+    """Policy run, tree fit on its states, tree run: digests of each (in this process)."""
     import numpy as np
 
     import agents
@@ -68,12 +80,9 @@ def _one_run(n_starts: int, leaves: int) -> dict:
     ro_p = ev.run(ENV, st, policy, batch=64, env_kwargs=fixed.env_kwargs, drive_name="policy")
     X = ro_p.obs.astype(np.float64)
     tree = LinearModelTree(max_leaves=leaves, min_samples_leaf=50, random_state=0).fit(X, ro_p.actions)
-    h = hashlib.sha256()
-    for a in (tree.feature_, tree.threshold_, tree.children_left_, tree.coef_, tree.intercept_):
-        h.update(np.ascontiguousarray(a).tobytes())
     ro_t = ev.run(ENV, st, ev.TreeController(tree), policy, batch=64, env_kwargs=fixed.env_kwargs,
                   drive_name="tree", beside_name="policy")
-    return {"policy_run": ro_p.digest(), "policy_outcomes": ro_p.outcome_string(), "tree_fit": h.hexdigest(),
+    return {"policy_run": ro_p.digest(), "policy_outcomes": ro_p.outcome_string(), "tree_fit": tree_digest(tree),
             "tree_run": ro_t.digest(), "tree_outcomes": ro_t.outcome_string()}
 
 

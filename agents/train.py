@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import os
 
+from common.provenance import parse_cpuinfo
 from common.threads import passive_wait, set_threads
 
 passive_wait()  # before torch is imported: it counts only then
@@ -89,14 +90,8 @@ def cpu_bf16_capabilities() -> dict:
 
 def cpuinfo_bf16_flags(text: str) -> tuple[str, set[str]]:
     """(model name, NATIVE_BF16_FLAGS present) from /proc/cpuinfo's text (first CPU's lines)."""
-    name, flags = "", None
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        if key.strip() == "model name" and not name:
-            name = value.strip()
-        elif key.strip() == "flags" and flags is None:
-            flags = set(value.split()) & set(NATIVE_BF16_FLAGS)
-    return name, flags or set()
+    name, flags = parse_cpuinfo(text)
+    return name, flags & set(NATIVE_BF16_FLAGS)
 
 
 def resolve_autocast_bf16(requested, caps: dict | None = None) -> tuple[bool, str]:

@@ -52,23 +52,33 @@ def git_changes(*paths: str) -> list[str]:
 ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
+def parse_cpuinfo(text: str) -> tuple[str, set[str]]:
+    """(model name, flags) of the first CPU in the text of ``/proc/cpuinfo``; "" and an empty
+    set where it has no such lines."""
+    name, flags = "", None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and not name:
+            name = value.strip()
+        elif key == "flags" and flags is None:
+            flags = set(value.split())
+        if name and flags is not None:
+            break
+    return name, flags or set()
+
+
 def cpu_info() -> dict:
     """The CPU a result was made on: model name, the ISA flags of ``ISA_FLAGS`` it has, and
     numpy's SIMD dispatch level. Timings depend on all of them; exact results should not."""
-    model, flags = platform.processor() or "unknown", set()
     try:
         with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                key, _, value = line.partition(":")
-                key = key.strip()
-                if key == "model name" and model in ("unknown", "", "x86_64"):
-                    model = value.strip()
-                elif key == "flags":
-                    flags = set(value.split())
-                if model not in ("unknown", "", "x86_64") and flags:
-                    break
+            name, flags = parse_cpuinfo(fh.read())
     except OSError:
-        pass
+        name, flags = "", set()
+    model = platform.processor() or "unknown"
+    if model in ("unknown", "", "x86_64"):  # platform names only the architecture on Linux
+        model = name or model
     out = {"model": model, "isa": [f for f in ISA_FLAGS if f in flags], "machine": platform.machine()}
     try:
         from numpy._core._multiarray_umath import __cpu_features__ as feats

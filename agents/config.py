@@ -11,11 +11,18 @@ std, warm start) are alternatives for experiments; ``agents/README.md`` says wha
 and what it gave (``results/ppo/README.md`` holds the runs).
 
 Overrides on the command line are ``group.field=value`` (value parsed as JSON,
-else taken as a string), e.g. ``optim.lr=1e-4 env.num_envs=32``.
+else taken as a string), e.g. ``optim.lr=1e-4 env.num_envs=32``. A JSON object merges into
+an object-valued field (``env.shaping={"k_linger": 0.05}`` changes k_linger only), and one
+field of it can be set alone: ``env.shaping.k_linger=0.05``, ``env.task.r_crashed=-100``.
+
+``env.kwargs``, ``env.task`` and ``env.shaping`` are typed (``DockingOverrides``,
+``TaskWeights``, ``agents.shaping.ShapingParams``) and saved as JSON objects: the first two
+hold only the fields they set (unset = the env's value), shaping holds every weight.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -24,6 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.threads import available_cores
+
+if typing.TYPE_CHECKING:
+    from .shaping import ShapingParams
 
 
 def parse_assignment(item: str, form: str = "key=value") -> tuple[str, object]:
@@ -45,31 +55,138 @@ def read_config_file(path: str | Path):
         raise ValueError(f"config file {path} is not valid JSON: {exc}") from None
 
 
+@dataclass(frozen=True)
+class _EnvOverrides:
+    """Keyword overrides of an env dataclass: a field left None keeps the env's own value."""
+
+    where: typing.ClassVar[str] = ""  # the config field that holds it, for error messages
+    # Fields whose env value may itself be None: an explicit null for them would be ambiguous.
+    nullable: typing.ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                inner = next(a for a in typing.get_args(hints[f.name]) if a is not type(None))
+                object.__setattr__(self, f.name, _coerce(inner, value, f"{self.where}.{f.name}"))
+
+    def overrides(self) -> dict:
+        """The fields that are set, as keyword arguments."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if getattr(self, f.name) is not None}
+
+    def to_dict(self) -> dict:
+        """``overrides()`` as JSON values (pairs as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.overrides().items()}
+
+    @classmethod
+    def from_dict(cls, data, where: str):
+        if isinstance(data, dict):
+            for name in cls.nullable:
+                if name in data and data[name] is None:
+                    raise ValueError(f"{where}.{name}: null is ambiguous here (the env's value may itself be "
+                                     f"None); leave the field out for the variant's value, or pick an env_id")
+        return _from_dict(cls, data, where)
+
+
+@dataclass(frozen=True)
+class DockingOverrides(_EnvOverrides):
+    """``envs.episodes.DockingConfig`` fields training overrides on top of the variant's
+    (``envs.VARIANTS[env_id]``); None = the variant's value. The task is ``EnvConfig.task``."""
+
+    where: typing.ClassVar[str] = "env.kwargs"
+    nullable: typing.ClassVar[tuple[str, ...]] = ("berth", "current_speed_range", "current_direction_range",
+                                                  "wind_speed_range", "wind_direction_range")
+
+    harbour: str | None = None
+    frame_skip: int | None = None
+    max_episode_steps: int | None = None
+    max_start_distance: float | None = None
+    min_start_distance: float | None = None
+    start_clearance: float | None = None
+    max_start_surge: float | None = None
+    max_start_sway: float | None = None
+    max_start_yaw_rate: float | None = None
+    current_speed: float | None = None
+    current_direction: float | None = None
+    wind_speed: float | None = None
+    wind_direction: float | None = None
+    sensor_range: float | None = None
+    berth: str | None = None
+    current_speed_range: tuple[float, float] | None = None
+    current_direction_range: tuple[float, float] | None = None
+    wind_speed_range: tuple[float, float] | None = None
+    wind_direction_range: tuple[float, float] | None = None
+    wind_gusts: bool | None = None
+    position_noise: float | None = None
+    heading_noise: float | None = None
+    heading_bias: float | None = None
+    velocity_noise: float | None = None
+    yaw_rate_noise: float | None = None
+    observation_delay: int | None = None
+    actuator_fault: str | None = None
+    fault_azimuth: str | None = None
+
+
+@dataclass(frozen=True)
+class TaskWeights(_EnvOverrides):
+    """``envs.task.DockingTask`` reward weights training overrides; None = the env's value.
+    The tolerances and the operating area are not here: evaluation must use the env's
+    (training's tighter box is ``EnvConfig.train_box_position``)."""
+
+    where: typing.ClassVar[str] = "env.task"
+
+    c_progress: float | None = None
+    c_heading: float | None = None
+    heading_length: float | None = None
+    c_speed: float | None = None
+    berth_speed: float | None = None
+    braking_time: float | None = None
+    c_proximity: float | None = None
+    proximity_length: float | None = None
+    c_effort: float | None = None
+    c_time: float | None = None
+    r_docked: float | None = None
+    r_crashed: float | None = None
+    r_left_area: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from envs.task import DockingTask
+
+        try:
+            DockingTask(**self.overrides())
+        except ValueError as exc:
+            raise ValueError(f"{self.where}: {exc}") from None
+
+
+def _recipe_shaping() -> "ShapingParams":
+    from .shaping import ShapingParams
+
+    return ShapingParams(offset=0.0, k_dist=0.0, k_heading=1.0, k_speed=0.5, length=20.0,
+                         k_near=0.4, near_length=15.0, k_obstacle=2.0, obstacle_length=5.0,
+                         k_linger=0.03, linger_length=20.0, k_closing=0.1, closing_time=10.0,
+                         k_geodesic=0.2, geodesic_margin=30.0, geodesic_penalty=2.0,
+                         geodesic_margin_kinds="pier", geodesic_line_of_sight=1.0)
+
+
 @dataclass
 class EnvConfig:
     """Which environment and how many vessels step together in the batched env."""
 
     env_id: str = "AsvDocking-v0"
     num_envs: int = 128  # vessels stepped together (AsvDockingVectorEnv, 16 hulls per MuJoCo model)
-    kwargs: dict = field(default_factory=dict)  # DockingConfig overrides, e.g. {"max_episode_steps": 800}
-    # DockingTask overrides (reward weights only; tolerances untouched), passed as task=DockingTask(**task).
+    kwargs: DockingOverrides = field(default_factory=DockingOverrides)  # DockingConfig fields, e.g. max_episode_steps
     # c_proximity 0.01 (the env's 0.05): at 0.05 the per-step quay-proximity penalty (~0.03/step
     # running along the quay 20 m from the berth) outweighs the progress reward of a slow final approach.
     # c_progress 0: the env's straight-line progress reward is replaced by the geodesic pull below.
-    task: dict = field(default_factory=lambda: {"c_proximity": 0.01, "c_progress": 0.0})
-    # agents.shaping.ShapingParams fields ({} = none): an aligned, slow approach to the berth
-    # point; the pull towards it is geodesic (k_geodesic: round the piers, the straight line
-    # wherever the berth is in sight) instead of straight-line (k_dist 0); a linger cost far
-    # out and a closing-speed cost towards obstacles (agents/README.md says why each).
-    shaping: dict = field(default_factory=lambda: {"offset": 0.0, "k_dist": 0.0, "k_heading": 1.0,
-                                                   "k_speed": 0.5, "length": 20.0,
-                                                   "k_near": 0.4, "near_length": 15.0,
-                                                   "k_obstacle": 2.0, "obstacle_length": 5.0,
-                                                   "k_linger": 0.03, "linger_length": 20.0,
-                                                   "k_closing": 0.1, "closing_time": 10.0,
-                                                   "k_geodesic": 0.2, "geodesic_margin": 30.0,
-                                                   "geodesic_penalty": 2.0, "geodesic_margin_kinds": "pier",
-                                                   "geodesic_line_of_sight": 1})
+    task: TaskWeights = field(default_factory=lambda: TaskWeights(c_proximity=0.01, c_progress=0.0))
+    # ShapingParams() (every weight 0) = none: an aligned, slow approach to the berth point;
+    # the pull towards it is geodesic (k_geodesic: round the piers, the straight line wherever
+    # the berth is in sight) instead of straight-line (k_dist 0); a linger cost far out and a
+    # closing-speed cost towards obstacles (agents/README.md says why each). A saved config's
+    # shaping object names the fields it sets; the others take ShapingParams' defaults.
+    shaping: ShapingParams = field(default_factory=_recipe_shaping)
     obs_norm_steps: int = 128  # random-action rollout steps (x num_envs) that initialise ObservationNorm
     obs_std_floor: float = 0.05  # lower bound on each feature's std (the binary contact flag l is ~always 0)
     # Upper bounds on ObservationNorm scales by feature name (envs.episodes.OBS_NAMES), e.g.
@@ -150,8 +267,8 @@ class EnvConfig:
 
 
 def _with_train_box(e: EnvConfig) -> dict:
-    """``e.task`` with train_box_position (if set) as the position tolerance."""
-    out = dict(e.task)
+    """``e.task``'s overrides with train_box_position (if set) as the position tolerance."""
+    out = e.task.overrides()
     if e.train_box_position:
         out["position_tolerance"] = float(e.train_box_position)
     return out
@@ -336,8 +453,11 @@ class TrainConfig:
         need(0 <= c.env.near_start_heading0 <= 180, "env.near_start_heading0", "[0, 180] deg")
         need(c.env.near_curriculum_frames >= 0, "env.near_curriculum_frames", ">= 0")
         need(c.env.box_curriculum_frames >= 0, "env.box_curriculum_frames", ">= 0")
+        from .shaping import ShapingParams
+        for name, tp in (("kwargs", DockingOverrides), ("task", TaskWeights), ("shaping", ShapingParams)):
+            need(isinstance(getattr(c.env, name), tp), f"env.{name}", f"a {tp.__name__}")
         from envs.task import DockingTask
-        t = DockingTask(**c.env.task)
+        t = DockingTask(**c.env.task.overrides())
         need(c.env.box_position0 >= t.position_tolerance, "env.box_position0", f">= {t.position_tolerance} m (the env's)")
         need(t.heading_tolerance <= math.radians(c.env.box_heading0) <= math.pi, "env.box_heading0",
              f"[{math.degrees(t.heading_tolerance):.1f}, 180] deg")
@@ -358,11 +478,20 @@ class TrainConfig:
         # the held-out harbours measure generalisation: a policy must never train on them
         need(c.env.env_id not in envs.HELD_OUT, "env.env_id",
              f"an id that is not held out ({sorted(envs.HELD_OUT)} are for evaluation only)")
+        held_out = {envs.VARIANTS[i].get("harbour") for i in envs.HELD_OUT} - {None}
+        need(c.env.kwargs.harbour not in held_out, "env.kwargs.harbour",
+             f"a harbour that is not held out ({sorted(held_out)} are for evaluation only)")
+        from envs.episodes import DockingConfig
+        try:  # what the training env will be built from
+            DockingConfig.from_kwargs(**{**envs.VARIANTS[c.env.env_id], **c.env.kwargs.overrides(), "task": t})
+        except ValueError as exc:
+            raise ValueError(f"config env.kwargs = {c.env.kwargs.to_dict()!r} is invalid for {c.env.env_id}: "
+                             f"{exc}") from None
         return self
 
     # ------------------------------------------------------------ (de)serialise
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return _to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
@@ -382,21 +511,27 @@ class TrainConfig:
         return cls.from_dict(read_config_file(Path(path)))
 
     def override(self, assignments: list[str]) -> "TrainConfig":
-        """Apply ``group.field=value`` strings (JSON values; dict fields merge)."""
+        """Apply ``group.field=value`` strings (JSON values; dict fields merge; a field of a
+        typed object alone: ``env.shaping.k_linger=0.05``)."""
         data = self.to_dict()
         for item in assignments:
             key, value = parse_assignment(item, "group.field=value (e.g. optim.lr=1e-4)")
             parts = key.split(".")
-            node = data
+            node, tp = data, TrainConfig
             for p in parts[:-1]:
                 if not isinstance(node, dict) or p not in node:
                     raise ValueError(f"override {item!r}: no config group {p!r}; groups: {sorted(data)}")
                 node = node[p]
+                sub = _hints(tp).get(p) if tp is not None else None
+                tp = sub if dataclasses.is_dataclass(sub) else None
             last = parts[-1]
-            if not isinstance(node, dict) or last not in node:
-                allowed = sorted(node) if isinstance(node, dict) else []
-                raise ValueError(f"override {item!r}: unknown field {last!r}; allowed: {allowed}")
-            if isinstance(node[last], dict) and isinstance(value, dict):
+            if tp is not None:  # a typed object's fields, set or not (env overrides save only the set ones)
+                names = [f.name for f in dataclasses.fields(tp)]
+            else:
+                names = list(node) if isinstance(node, dict) else []
+            if not isinstance(node, dict) or last not in names:
+                raise ValueError(f"override {item!r}: unknown field {last!r}; allowed: {sorted(names)}")
+            if isinstance(node.get(last), dict) and isinstance(value, dict):
                 node[last] = {**node[last], **value}
             else:
                 node[last] = value
@@ -410,7 +545,7 @@ def quick_config() -> TrainConfig:
     1.5 M of 6 M frames in the recipe."""
     c = TrainConfig()
     c.env.num_envs = 8  # 2 near starts, 1 replay, 4 slip starts, 1 from the env's sampler
-    c.env.kwargs = {"max_episode_steps": 200}
+    c.env.kwargs = DockingOverrides(max_episode_steps=200)
     c.env.obs_norm_steps = 16
     for name in ("curriculum_frames", "replay_after_frames", "slip_after_frames"):
         setattr(c.env, name, 1024)
@@ -456,10 +591,25 @@ def _get(cfg, dotted: str):
     return cfg
 
 
+def _hints(cls) -> dict:
+    from .shaping import ShapingParams  # here, not at import: it imports torch
+
+    return typing.get_type_hints(cls, localns={"ShapingParams": ShapingParams})
+
+
+def _to_dict(obj):
+    """Like ``dataclasses.asdict``, but env overrides hold only the fields they set."""
+    if isinstance(obj, _EnvOverrides):
+        return obj.to_dict()
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    return copy.deepcopy(obj)
+
+
 def _from_dict(cls, data, where: str):
     if not isinstance(data, dict):
         raise ValueError(f"{where} must be a JSON object, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(names))
     if unknown:
@@ -469,6 +619,9 @@ def _from_dict(cls, data, where: str):
         if name not in data:
             continue
         tp, value = hints[name], data[name]
+        if isinstance(tp, type) and issubclass(tp, _EnvOverrides):
+            kwargs[name] = tp.from_dict(value, f"{where}.{name}")
+            continue
         if dataclasses.is_dataclass(tp):
             kwargs[name] = _from_dict(tp, value, f"{where}.{name}")
             continue
@@ -503,4 +656,9 @@ def _coerce(tp, value, where: str):
         if not isinstance(value, dict):
             raise ValueError(f"{where} must be an object, got {value!r}")
         return dict(value)
+    if typing.get_origin(tp) is tuple:  # e.g. a (low, high) range, a list in JSON
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ValueError(f"{where} must be a list of {len(args)} values, got {value!r}")
+        return tuple(_coerce(a, v, where) for a, v in zip(args, value))
     return value

@@ -58,7 +58,7 @@ def _group_mask(cfg: TrainConfig, group: str) -> np.ndarray:
 
 def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
     """The curriculum's maximum start distance (m) after ``frames``."""
-    full = float(cfg.env.kwargs.get("max_start_distance", 400.0))
+    full = float(cfg.env.kwargs.overrides().get("max_start_distance", 400.0))
     if cfg.env.curriculum_frames <= 0:
         return full
     frac = min(1.0, frames / cfg.env.curriculum_frames)
@@ -114,7 +114,7 @@ def training_box(cfg: TrainConfig, frames: int) -> tuple[float, float, float] | 
         return None
     from envs.task import DockingTask
 
-    t = DockingTask(**e.task)
+    t = DockingTask(**e.task.overrides())
     frac = frames / e.box_curriculum_frames
     lerp = lambda a, b: a + frac * (b - a)  # noqa: E731
     return (lerp(e.box_position0, t.position_tolerance), lerp(math.radians(e.box_heading0), t.heading_tolerance),

@@ -3,7 +3,7 @@
 Pipeline (all TorchRL): ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
 ``TransformedEnv`` [RewardSum, (DockingShaping), ObservationNorm (initialised from
 random-action rollouts, then frozen; saved with the policy), StepCounter, (ActionMap)] →
-``Collector`` → ``GAE`` once per batch → ``ClipPPOLoss`` over shuffled minibatches, Adam.
+``LeanCollector`` (``agents.collect``) → ``GAE`` once per batch → ``ClipPPOLoss`` over shuffled minibatches, Adam.
 
 ``Trainer.__init__`` builds the pieces in a fixed order after ``seed_everything``: training
 env, observation normaliser, networks, loss and optimiser, collector, then the restored
@@ -100,12 +100,12 @@ class Trainer:
         from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv
 
         from .config import training_dwell_box, training_task
-        from .shaping import DockingShaping, ShapingParams
+        from .shaping import DockingShaping
         from .torchrl_env import ActionMap, AsvDockingTorchEnv
 
         cfg = self.cfg
         # The training env may dock only in a tighter box (env.train_box_*); evaluation uses env.task.
-        self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs,
+        self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs.overrides(),
                                            task=training_task(cfg.env), threads=cfg.collector.env_threads)
         if cfg.env.train_dwell_steps:
             self.base_env.set_dwell(cfg.env.train_dwell_steps, training_dwell_box(cfg.env))
@@ -114,7 +114,7 @@ class Trainer:
         # RewardSum first: logged returns are the env's raw reward (before shaping);
         # DockingShaping before ObservationNorm: it reads raw observations.
         transforms = [RewardSum()]
-        shaping = ShapingParams(**cfg.env.shaping)
+        shaping = cfg.env.shaping
         if shaping.active:
             harbour = self.base_env.vec.chunks[0].sim.harbour
             transforms.append(DockingShaping(shaping, harbour.name, harbour.berth_index))
@@ -185,11 +185,12 @@ class Trainer:
         self._critic_params = list(self.critic.parameters())
 
     def _build_collector(self) -> None:
-        """``self.collector``: endless batches of ``frames_per_batch`` (the run loop stops it)."""
-        from torchrl.collectors import Collector
+        """``self.collector``: endless batches of ``frames_per_batch`` (the run loop stops it).
+        ``agents.collect.LeanCollector`` gives TorchRL ``Collector``'s batches, bit for bit, with
+        one TensorDict per batch instead of several per step."""
+        from .collect import LeanCollector
 
-        self.collector = Collector(self.env, self.actor, frames_per_batch=self.cfg.collector.frames_per_batch,
-                                   total_frames=-1, auto_register_policy_transforms=False)
+        self.collector = LeanCollector(self.env, self.actor, self.cfg.collector.frames_per_batch)
 
     def _init_progress(self, warm) -> None:
         """Frame and batch counts, wall time, evaluation history of a new run (a warm start
@@ -222,12 +223,13 @@ class Trainer:
             starts = np.array(json.loads(eval_path.read_text())["starts"])
         else:
             starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed,
-                                 cfg.env.kwargs, cfg.env.task)
+                                 cfg.env.kwargs.overrides(), cfg.env.task.overrides())
             from common.io import write_json
             write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed,
                                    "rule": "start k = gymnasium.make(env_id).reset(seed=seed + k)",
                                    "starts": starts.tolist()})
-        self.evaluator = Evaluator(cfg.env.env_id, starts, cfg.env.kwargs, cfg.env.task, batch=64)
+        self.evaluator = Evaluator(cfg.env.env_id, starts, cfg.env.kwargs.overrides(), cfg.env.task.overrides(),
+                                   batch=64)
 
     # ------------------------------------------------------------------ pieces
     def deterministic_policy(self):

@@ -122,7 +122,8 @@ def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     n_envs = c.env.num_envs
-    venv = VecNormalize(AsvDockingSB3VecEnv(n_envs, c.env.env_id, c.env.kwargs, c.env.task, seed=seed),
+    venv = VecNormalize(AsvDockingSB3VecEnv(n_envs, c.env.env_id, c.env.kwargs.overrides(), c.env.task.overrides(),
+                                            seed=seed),
                         norm_obs=True, norm_reward=False, clip_obs=1e6, gamma=c.loss.gamma)
 
     class Split(BaseCallback):
@@ -156,8 +157,9 @@ def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
     t0 = time.perf_counter()
     model.learn(total_timesteps=frames, callback=cb)
     wall = time.perf_counter() - t0
-    starts = draw_starts(c.env.env_id, eval_episodes, c.logging.eval_seed, c.env.kwargs, c.env.task)
-    ev = Evaluator(c.env.env_id, starts, c.env.kwargs, c.env.task)
+    starts = draw_starts(c.env.env_id, eval_episodes, c.logging.eval_seed, c.env.kwargs.overrides(),
+                         c.env.task.overrides())
+    ev = Evaluator(c.env.env_id, starts, c.env.kwargs.overrides(), c.env.task.overrides())
 
     def act(obs):
         a, _ = model.predict(venv.normalize_obs(obs), deterministic=True)

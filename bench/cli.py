@@ -43,7 +43,7 @@ def _demo(args: argparse.Namespace) -> int:
     import numpy as np
 
     import envs  # noqa: F401
-    from bench.baselines import ScriptedDockingController
+    from bench.scripted import ScriptedDockingController
     from envs import plotting
 
     env = gym.make(f"envs:{args.env}").unwrapped

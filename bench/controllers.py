@@ -4,7 +4,7 @@
 first rule that matches:
 
 =======================  ==============================================================
-``scripted``             the scripted baseline (``bench.baselines.ScriptedDockingController``)
+``scripted``             the scripted baseline (``bench.scripted.ScriptedDockingController``)
 ``sb3:PATH``             a Stable-Baselines3 PPO zip (``agents.sb3_adapter.SB3Policy``,
                          deterministic actions; VecNormalize statistics saved beside it
                          as ``<stem>_vecnormalize.pkl`` or ``vecnormalize.pkl`` are applied)

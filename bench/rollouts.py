@@ -480,7 +480,7 @@ def policy_and_tree(policy: Controller, tree: Controller, starts, env_id: str, *
 
 def load_teacher(spec: str, env_id: str = "AsvDocking-v0"):
     """(controller, info): a policy file (``agents.load_policy``), ``"scripted"`` for the scripted
-    baseline (``bench.baselines.ScriptedDockingController``: a teacher that docks, for checking the
+    baseline (``bench.scripted.ScriptedDockingController``: a teacher that docks, for checking the
     machinery while no trained policy does), or a controller from outside dockbench
     (``sb3:MODEL.zip``, ``MODULE:ATTR``, ``FILE.py:ATTR``; ``bench.controllers``), probed on real
     observations of ``env_id`` first (``bench.controllers.ControllerError`` naming the problem)."""
@@ -490,7 +490,7 @@ def load_teacher(spec: str, env_id: str = "AsvDocking-v0"):
         return controllers.load(spec, env_id)
     if spec == "scripted":
         import envs
-        from bench.baselines import ScriptedDockingController
+        from bench.scripted import ScriptedDockingController
         from envs.docking import AsvDockingEnv
 
         env = AsvDockingEnv(**envs.VARIANTS[env_id])

@@ -13,7 +13,7 @@ body-frame force [X, Y, N] is allocated exactly to the two azimuths (equal thrus
 angle) and the bow thruster.
 
 ``scripted`` is a factory (no arguments): it builds the suite's scripted baseline
-(``bench.baselines.ScriptedDockingController``, with waypoint and obstacle avoidance):
+(``bench.scripted.ScriptedDockingController``, with waypoint and obstacle avoidance):
 
     dockbench evaluate --policy examples/my_controller.py:scripted --episodes 20 --out runs/scripted
 
@@ -62,7 +62,7 @@ def controller(obs: np.ndarray) -> np.ndarray:
 def scripted():
     """Factory: the suite's scripted baseline, built on the default env's vessel model."""
     import envs
-    from bench.baselines import ScriptedDockingController
+    from bench.scripted import ScriptedDockingController
     from envs.docking import AsvDockingEnv
 
     env = AsvDockingEnv(**envs.VARIANTS["AsvDocking-v0"])

@@ -81,7 +81,7 @@ def test_config_roundtrip_and_errors(tmp_path):
     c = quick_config()
     assert TrainConfig.from_dict(c.to_dict()) == c
     c2 = c.override(["optim.lr=1e-4", "env.kwargs={\"max_start_distance\": 150}", "seed=5"])
-    assert c2.optim.lr == 1e-4 and c2.env.kwargs == {"max_episode_steps": 200, "max_start_distance": 150}
+    assert c2.optim.lr == 1e-4 and c2.env.kwargs.overrides() == {"max_episode_steps": 200, "max_start_distance": 150}
     assert c2.seed == 5
     with pytest.raises(ValueError, match="unknown field"):
         c.override(["optim.lrr=1"])
@@ -715,13 +715,13 @@ def test_tighter_training_box_docks_only_inside_it():
     cfg = TrainConfig()
     cfg.env.train_box_position, cfg.env.train_dwell_steps = 1.5, 0
     tight = training_task(cfg.env)
-    assert tight == {**cfg.env.task, "position_tolerance": 1.5}
+    assert tight == {**cfg.env.task.overrides(), "position_tolerance": 1.5}
     cfg.env.train_box_position = 0.0
-    assert "position_tolerance" not in cfg.env.task and training_task(cfg.env) == cfg.env.task
+    assert training_task(cfg.env) == cfg.env.task.overrides()
     cfg.env.train_box_position = 1.5
     starts = [[-2.0, 0.0, 0.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
     outcomes = {}
-    for name, task in (("env", cfg.env.task), ("train", tight)):
+    for name, task in (("env", cfg.env.task.overrides()), ("train", tight)):
         env = AsvDockingTorchEnv(2, task=task)
         env.reset()
         env.vec.reset(options={"starts": starts})
@@ -802,3 +802,9 @@ def test_training_on_a_held_out_id_is_refused():
         with pytest.raises(ValueError, match="held out"):
             TrainConfig().override([f"env.env_id={env_id}"]).validate()
     assert TrainConfig().override(["env.env_id=AsvDockingWeather-v0"]).validate().env.env_id == "AsvDockingWeather-v0"
+
+
+def test_training_in_a_held_out_harbour_through_kwargs_is_refused():
+    with pytest.raises(ValueError, match="env.kwargs.harbour.*held out"):
+        TrainConfig().override(["env.kwargs.harbour=vagen"]).validate()
+    assert TrainConfig().override(["env.kwargs.harbour=trondheim"]).validate().env.kwargs.harbour == "trondheim"

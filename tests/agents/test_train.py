@@ -66,6 +66,9 @@ def test_quick_training_end_to_end(quick_run):
     assert (quick_run / "curve.png").stat().st_size > 1000
     ck = ckpt_lib.load_checkpoint(*ckpt_lib.latest_checkpoint(quick_run))
     assert ck["frames"] == 2048 and ck["batches"] == 4
+    for saved in (cfg, policy.info["config"], ck["config"]):  # every saved copy reloads and round-trips
+        loaded = TrainConfig.from_dict(saved)
+        assert loaded == quick_config().override(QUICK) == TrainConfig.from_dict(loaded.to_dict())
     # the policy file is the actor of the checkpoint
     head_w = ck["loss_state"]["actor_network.module.0.module.mlp.0.weight"]
     assert torch.equal(head_w, policy.module.mlp[0].weight)

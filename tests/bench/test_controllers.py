@@ -23,7 +23,7 @@ from bench import distill  # noqa: E402
 from bench import matrix as mx  # noqa: E402
 from bench import rollouts  # noqa: E402
 from bench import table1  # noqa: E402
-from bench.baselines import ScriptedDockingController  # noqa: E402
+from bench.scripted import ScriptedDockingController  # noqa: E402
 from envs.batched import AsvDockingVectorEnv  # noqa: E402
 
 ENV = "AsvDocking-v0"

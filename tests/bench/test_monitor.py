@@ -98,7 +98,7 @@ def test_bad_units_raises(tree):
 
 
 def test_episode_log_round_trip(tree, tmp_path):
-    from bench.baselines import ScriptedDockingController
+    from bench.scripted import ScriptedDockingController
     from envs.docking import AsvDockingEnv
 
     env = AsvDockingEnv()

@@ -13,7 +13,7 @@ import pytest  # noqa: E402
 import envs  # noqa: E402
 from bench import rollouts  # noqa: E402
 from bench import scores  # noqa: E402
-from bench.baselines import ScriptedDockingController  # noqa: E402
+from bench.scripted import ScriptedDockingController  # noqa: E402
 from envs.docking import AsvDockingEnv  # noqa: E402
 from lmt import LinearModelTree  # noqa: E402
 

@@ -18,7 +18,7 @@ from envs import dm_docking, dm_physics, plugin
 needs_plugin = pytest.mark.skipif(not plugin.AVAILABLE, reason=f"plugin unavailable: {plugin.REASON}")
 
 # The berth is at the origin facing east (+x). Starts 60 m and 40 m east of it and 25 m to its
-# north, heading east at 0.5 m/s: the scripted controller (bench.baselines) turns and docks
+# north, heading east at 0.5 m/s: the scripted controller (bench.scripted) turns and docks
 # from the first in ~540 steps and runs into the quay from the second in ~100.
 DOCKING_START = [60.0, 25.0, 0.0, 0.5, 0.0, 0.0]
 CRASHING_START = [40.0, 25.0, 0.0, 0.5, 0.0, 0.0]
@@ -68,7 +68,7 @@ def _same_run(genv, denv, start, policy, max_steps: int) -> tuple[str, int]:
 
 @needs_plugin
 def test_a_crash_then_a_dock_are_the_gymnasium_envs_trajectories_to_the_bit():
-    from bench.baselines import ScriptedDockingController
+    from bench.scripted import ScriptedDockingController
 
     genv, denv = _pair("calm")
     controller = ScriptedDockingController(genv.unwrapped.sim.model)

@@ -710,6 +710,48 @@ class Grower:
         return t
 
 
+def leaf_model(stats, frame, beta, y_scale, y_off):
+    """Eq. 7 of one node in original units: (coef (k, d), intercept (k,)).
+
+    stats: the node's moments in its frame (cx, gx, yc); beta (d, k): the slopes
+    ridge_solve gives for them (node-local z, scaled outputs); y_scale, y_off: the
+    tree's s_c and output means.
+    """
+    cx, gx, yc = frame
+    d, k = beta.shape
+    q = d + 1
+    W = stats[0]
+    mz = stats[1:d + 1] / W
+    my = stats[q:q + k] / W
+    b_local = my - wsum(mz, beta)  # not BLAS: the same bits on every CPU
+    slope = beta * gx[:, None]  # per unit of x, scaled y
+    coef = (slope * y_scale[None, :]).T
+    icpt = (b_local + yc - wsum(cx, slope)) * y_scale + y_off
+    return coef, icpt
+
+
+def fit_leaf(X, Ys, w, ridge, x_scale):
+    """A node's own leaf fit, exactly as growth makes it: its rows grown as a one-leaf tree.
+
+    X (n, d) features, Ys (n, k) outputs already scaled, (y - y_offset) / y_scale,
+    w (n,) weights (rows with w <= 0 are left out; their sum must be positive);
+    ridge and x_scale (the global feature std) as LinearModelTree's.  Returns
+    (stats, frame, beta) for ``leaf_model``.
+    """
+    keep = w > 0
+    d, k = X.shape[1], Ys.shape[1]
+    D = np.empty((int(keep.sum()), d + k + 1))
+    D[:, :d] = X[keep]
+    D[:, d:d + k] = Ys[keep]
+    D[:, d + k] = w[keep]
+    g = Grower(D, d, k, max_leaves=1, min_weight=1.0, max_depth=None, n_thresholds=1,
+               threshold_jitter=0.0, node_jitter=0.0, ridge=float(ridge),
+               x_scale=np.asarray(x_scale, dtype=np.float64), group_feats=[np.arange(d)],
+               group_ends=[np.inf], group_of=np.zeros(d, dtype=np.int64), rng=None)
+    t = g.grow()
+    return t.stats[0], t.frames[0], g.solve_leaf(t.stats[0], t.frames[0])
+
+
 def split_table(D, d, k, lo, hi, thr, ridge, x_scale, min_weight):
     """Loss of every candidate split of one node (for tests and diagnostics).
 

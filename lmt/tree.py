@@ -371,7 +371,6 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
     def _store(self, t, grower, y_scale, y_off):
         """Flat node arrays and leaf models in original units from a GrownTree."""
         d, k = t.d, t.k
-        q = d + 1  # stats layout: [W, Σwz (d), Σwy (k), ...], see lmt._grow
         self.children_left_ = np.asarray(t.left, dtype=np.int64)
         self.children_right_ = np.asarray(t.right, dtype=np.int64)
         self.feature_ = np.asarray(t.feature, dtype=np.int64)
@@ -388,16 +387,9 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         coef = np.empty((leaves.shape[0], k, d))
         icpt = np.empty((leaves.shape[0], k))
         for li, node in enumerate(leaves):
-            s = t.stats[node]
-            beta = grower.solve_leaf(s, t.frames[node])  # (d, k), node-local z, scaled y
-            cx, gx, yc = t.frames[node]
-            W = s[0]
-            mz = s[1:d + 1] / W
-            my = s[q:q + k] / W
-            b_local = my - _grow.wsum(mz, beta)  # not BLAS: the same bits on every CPU
-            slope = beta * gx[:, None]  # per unit of x, scaled y
-            coef[li] = (slope * y_scale[None, :]).T
-            icpt[li] = (b_local + yc - _grow.wsum(cx, slope)) * y_scale + y_off
+            s, frame = t.stats[node], t.frames[node]
+            beta = grower.solve_leaf(s, frame)  # (d, k), node-local z, scaled y
+            coef[li], icpt[li] = _grow.leaf_model(s, frame, beta, y_scale, y_off)
         self.coef_ = coef
         self.intercept_ = icpt
         self._finish()

@@ -21,7 +21,7 @@ from torchrl.envs import ObservationNorm, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from .models import map_action
-from .shaping import DockingShaping, closing_cost, linger_cost, potential
+from .shaping import DockingShaping, closing_cost, linger_cost
 from .torchrl_env import ActionMap, AsvDockingTorchEnv
 
 # What a batch carries: the actor's outputs at the root, the env's step results under "next".
@@ -72,7 +72,7 @@ class LeanCollector:
         return (obs * torch.ones_like(scale) - loc) / scale + torch.zeros_like(loc)
 
     def _potential(self, raw: torch.Tensor) -> torch.Tensor:
-        return potential(raw, self.shaping.params, self.shaping.field)
+        return self.shaping.potential(raw)
 
     def _start(self, raw: torch.Tensor, mask: torch.Tensor | None = None) -> None:
         """Root state after a (partial) reset: the reset vessels' rows from ``raw``. The

@@ -176,6 +176,11 @@ class EnvConfig:
 
     env_id: str = "AsvDocking-v0"
     num_envs: int = 128  # vessels stepped together (AsvDockingVectorEnv, 16 hulls per MuJoCo model)
+    # Domain randomisation: registered ids, or levels ("easy", "medium", "hard": their ids that
+    # are not held out), whose settings the env's MuJoCo models take in turn, one whole model
+    # of 16 vessels each (envs.make_mixed_vec); num_envs must be a multiple of 16 x the ids.
+    # [] = env_id alone. Evaluation in training then splits its episodes evenly across them.
+    mix: list = field(default_factory=list)
     kwargs: DockingOverrides = field(default_factory=DockingOverrides)  # DockingConfig fields, e.g. max_episode_steps
     # c_proximity 0.01 (the env's 0.05): at 0.05 the per-step quay-proximity penalty (~0.03/step
     # running along the quay 20 m from the berth) outweighs the progress reward of a slow final approach.
@@ -280,6 +285,24 @@ def training_task(e: EnvConfig) -> dict:
     out = _with_train_box(e)
     if e.train_dwell_steps:
         out["position_tolerance"] = 1e-6
+    return out
+
+
+#: vessels per MuJoCo model of the training env (AsvDockingVectorEnv's default): a mix gives
+#: each id whole models
+MIX_HULLS = 16
+
+
+def training_ids(e: EnvConfig) -> list[str]:
+    """The ids the training env's models are built from: ``e.mix`` with levels expanded to
+    their ids that are not held out, in the level's order; ``[e.env_id]`` without a mix."""
+    if not e.mix:
+        return [e.env_id]
+    import envs
+
+    out: list[str] = []
+    for m in e.mix:
+        out += [i for i in envs.LEVELS[m] if i not in envs.HELD_OUT] if m in envs.LEVELS else [m]
     return out
 
 
@@ -478,15 +501,27 @@ class TrainConfig:
         # the held-out harbours measure generalisation: a policy must never train on them
         need(c.env.env_id not in envs.HELD_OUT, "env.env_id",
              f"an id that is not held out ({sorted(envs.HELD_OUT)} are for evaluation only)")
+        need(isinstance(c.env.mix, list) and all(isinstance(m, str) for m in c.env.mix), "env.mix",
+             "a list of registered ids or level names")
+        for m in c.env.mix:
+            need(m in envs.VARIANTS or m in envs.LEVELS, "env.mix",
+                 f"registered ids or levels {sorted(envs.LEVELS)}; {m!r} is neither")
+            need(m not in envs.HELD_OUT, "env.mix", f"ids that are not held out ({m!r} is for evaluation only)")
+        ids = training_ids(c.env)
+        need(len(ids) == len(set(ids)), "env.mix", "each id once (levels expand to their ids)")
+        if c.env.mix:
+            need(c.env.num_envs % (MIX_HULLS * len(ids)) == 0, "env.num_envs",
+                 f"a multiple of {MIX_HULLS} x {len(ids)} (one whole model per id of env.mix)")
         held_out = {envs.VARIANTS[i].get("harbour") for i in envs.HELD_OUT} - {None}
         need(c.env.kwargs.harbour not in held_out, "env.kwargs.harbour",
              f"a harbour that is not held out ({sorted(held_out)} are for evaluation only)")
         from envs.episodes import DockingConfig
-        try:  # what the training env will be built from
-            DockingConfig.from_kwargs(**{**envs.VARIANTS[c.env.env_id], **c.env.kwargs.overrides(), "task": t})
-        except ValueError as exc:
-            raise ValueError(f"config env.kwargs = {c.env.kwargs.to_dict()!r} is invalid for {c.env.env_id}: "
-                             f"{exc}") from None
+        for env_id in ids:
+            try:  # what the training env will be built from
+                DockingConfig.from_kwargs(**{**envs.VARIANTS[env_id], **c.env.kwargs.overrides(), "task": t})
+            except ValueError as exc:
+                raise ValueError(f"config env.kwargs = {c.env.kwargs.to_dict()!r} is invalid for {env_id}: "
+                                 f"{exc}") from None
         return self
 
     # ------------------------------------------------------------ (de)serialise

@@ -7,7 +7,8 @@ env's full start distribution and docking box.
 
 The vessels of the batched env are split by index into groups, in this order:
 ``[near starts | failure replay | slip starts | the env's own sampler]``, each group's size
-its fraction of ``env.num_envs``, rounded.
+its fraction of ``env.num_envs``, rounded; with ``env.mix``, the same split is made within
+each model of 16 vessels, so that every variant gets each kind of start.
 
 ======================  =============================================================================
 schedule                over training (config; the shipped recipe's values)
@@ -38,22 +39,25 @@ import math
 
 import numpy as np
 
-from .config import TrainConfig
+from .config import MIX_HULLS, TrainConfig
 
 
-def _groups(cfg: TrainConfig) -> dict[str, slice]:
-    """The vessel indices of the near-start, replay and slip groups."""
+def _groups(cfg: TrainConfig, n: int) -> dict[str, slice]:
+    """The indices of the near-start, replay and slip groups among ``n`` vessels."""
     e = cfg.env
-    near = int(round(e.near_start_fraction * e.num_envs))
-    replay = near + int(round(e.replay_fraction * e.num_envs))
-    slip = replay + int(round(e.slip_start_fraction * e.num_envs))
+    near = int(round(e.near_start_fraction * n))
+    replay = near + int(round(e.replay_fraction * n))
+    slip = replay + int(round(e.slip_start_fraction * n))
     return {"near": slice(0, near), "replay": slice(near, replay), "slip": slice(replay, slip)}
 
 
 def _group_mask(cfg: TrainConfig, group: str) -> np.ndarray:
-    mask = np.zeros(cfg.env.num_envs, dtype=bool)
-    mask[_groups(cfg)[group]] = True
-    return mask
+    """The group's vessels. With ``env.mix`` the split is made within every model, so each
+    variant gets its share of near, replay and slip starts."""
+    n = MIX_HULLS if cfg.env.mix else cfg.env.num_envs
+    mask = np.zeros(n, dtype=bool)
+    mask[_groups(cfg, n)[group]] = True
+    return np.tile(mask, cfg.env.num_envs // n)
 
 
 def curriculum_distance(cfg: TrainConfig, frames: int) -> float:
@@ -70,7 +74,7 @@ def start_distances(cfg: TrainConfig, frames: int) -> np.ndarray:
     always starts within ``near_start_distance`` (the final approach keeps being practised
     once the curriculum has moved out)."""
     out = np.full(cfg.env.num_envs, curriculum_distance(cfg, frames))
-    out[_groups(cfg)["near"]] = min(cfg.env.near_start_distance, out[0])
+    out[_group_mask(cfg, "near")] = min(cfg.env.near_start_distance, out[0])
     return out
 
 

@@ -71,34 +71,63 @@ class Evaluator:
             returns.extend(ret.tolist())
             lengths.extend(length.tolist())
             finals.extend(np.round(final, 4).tolist())
-        from common import stats
-
-        outcomes_arr = np.array(outcomes)
-        n = len(outcomes)
-        rates = {f"{o}_rate": float(np.mean(outcomes_arr == o)) for o in OUTCOMES}
-        # 95 % Wilson interval of each rate, [lo, hi]
-        ci = {o: list(stats.wilson(int(np.sum(outcomes_arr == o)), n)) if n else None for o in OUTCOMES}
-        return {
-            "episodes": n,
-            "success_rate": rates["docked_rate"],
-            "crash_rate": rates["crashed_rate"],
-            "timeout_rate": rates["timeout_rate"],
-            "success_ci": ci["docked"],
-            "crash_ci": ci["crashed"],
-            "timeout_ci": ci["timeout"],
-            "mean_return": float(np.mean(returns)),
-            "mean_length": float(np.mean(lengths)),
-            "wall_s": time.perf_counter() - t0,
-            "outcomes": outcomes,
-            "returns": [round(r, 4) for r in returns],
-            "lengths": [int(x) for x in lengths],
-            "final_observations": finals,  # (n, 9): x̃, ỹ, ψ̃, u, v, r, l, d_o, ψ̃_o at each episode's end
-        }
+        return _summary(outcomes, returns, lengths, finals, time.perf_counter() - t0)
 
     def close(self) -> None:
         for vec in self._vecs.values():
             vec.close()
         self._vecs.clear()
+
+
+class MixEvaluator:
+    """``Evaluator``s of several ids run as one: the summary pools their episodes (in the
+    given order) and ``per_id`` holds each id's own rates."""
+
+    def __init__(self, evaluators: dict[str, Evaluator]):
+        if not evaluators:
+            raise ValueError("MixEvaluator needs at least one Evaluator")
+        self.evaluators = dict(evaluators)
+
+    def run(self, policy: Callable[[np.ndarray], np.ndarray]) -> dict:
+        t0 = time.perf_counter()
+        parts = {k: ev.run(policy) for k, ev in self.evaluators.items()}
+        pooled = _summary(*([x for r in parts.values() for x in r[key]]
+                            for key in ("outcomes", "returns", "lengths", "final_observations")),
+                          time.perf_counter() - t0)
+        pooled["per_id"] = {k: {key: r[key] for key in ("episodes", "success_rate", "crash_rate", "timeout_rate")}
+                            for k, r in parts.items()}
+        return pooled
+
+    def close(self) -> None:
+        for ev in self.evaluators.values():
+            ev.close()
+
+
+def _summary(outcomes: list, returns: list, lengths: list, finals: list, wall_s: float) -> dict:
+    """Rates with their 95 % Wilson intervals, means and the per-episode lists."""
+    from common import stats
+
+    outcomes_arr = np.array(outcomes)
+    n = len(outcomes)
+    rates = {f"{o}_rate": float(np.mean(outcomes_arr == o)) for o in OUTCOMES}
+    # 95 % Wilson interval of each rate, [lo, hi]
+    ci = {o: list(stats.wilson(int(np.sum(outcomes_arr == o)), n)) if n else None for o in OUTCOMES}
+    return {
+        "episodes": n,
+        "success_rate": rates["docked_rate"],
+        "crash_rate": rates["crashed_rate"],
+        "timeout_rate": rates["timeout_rate"],
+        "success_ci": ci["docked"],
+        "crash_ci": ci["crashed"],
+        "timeout_ci": ci["timeout"],
+        "mean_return": float(np.mean(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "wall_s": wall_s,
+        "outcomes": outcomes,
+        "returns": [round(r, 4) for r in returns],
+        "lengths": [int(x) for x in lengths],
+        "final_observations": finals,  # (n, 9): x̃, ỹ, ψ̃, u, v, r, l, d_o, ψ̃_o at each episode's end
+    }
 
 
 def start_regions(starts: np.ndarray, harbour="trondheim", depth: float = 200.0, above_tip: float = 40.0) -> np.ndarray:

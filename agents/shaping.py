@@ -210,17 +210,34 @@ class DockingShaping(Transform):
     Must come before ``ObservationNorm`` in the transform stack (it reads raw observations).
     """
 
-    def __init__(self, params: ShapingParams, harbour_name: str = "trondheim", berth_index: int = 0):
+    def __init__(self, params: ShapingParams, harbour_name: str = "trondheim", berth_index: int = 0, *,
+                 berths: list[tuple[str, int]] | None = None):
+        """``berths``: (harbour name, berth index) of each vessel, for a mixed env whose vessels
+        dock at different berths (the geodesic field is the berth's); None: all at the one given."""
         super().__init__(in_keys=["observation"], out_keys=["shaping_potential"])
         self.params = params
         self.field = params.field(harbour_name, berth_index)
+        self._groups = None
+        if berths is not None and len(set(berths)) > 1:
+            keys = sorted(set(berths))
+            self._groups = [(torch.tensor([i for i, b in enumerate(berths) if b == key]), params.field(*key))
+                            for key in keys]
+
+    def potential(self, obs: torch.Tensor) -> torch.Tensor:
+        """Φ of raw observations (N, 9) → (N, 1), each vessel's with its berth's field."""
+        if self._groups is None:
+            return potential(obs, self.params, self.field)
+        out = torch.empty(obs.shape[0], 1, dtype=obs.dtype)
+        for rows, field in self._groups:
+            out[rows] = potential(obs[rows], self.params, field).to(obs.dtype)
+        return out
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        tensordict_reset.set("shaping_potential", potential(tensordict_reset.get("observation"), self.params, self.field))
+        tensordict_reset.set("shaping_potential", self.potential(tensordict_reset.get("observation")))
         return tensordict_reset
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        phi_next = potential(next_tensordict.get("observation"), self.params, self.field)
+        phi_next = self.potential(next_tensordict.get("observation"))
         phi = tensordict.get("shaping_potential")
         reward = next_tensordict.get("reward")
         extra = phi_next - phi

@@ -45,12 +45,16 @@ class ActionMap(Transform):
 
 
 def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | None = None,
-                 task: dict | None = None, autoreset_mode=AutoresetMode.DISABLED, threads: int | None = None):
+                 task: dict | None = None, autoreset_mode=AutoresetMode.DISABLED, threads: int | None = None,
+                 mix: list[str] | None = None):
     """The batched env with DockingConfig ``kwargs`` and DockingTask overrides ``task``, stepping
-    its models on ``threads`` threads (None: the cores this process may use)."""
+    its models on ``threads`` threads (None: the cores this process may use). ``mix``: ids whose
+    settings the models take in turn (``envs.make_mixed_vec``) instead of ``env_id``'s."""
     kwargs = dict(kwargs or {})
     if task:
         kwargs["task"] = task_lib.DockingTask(**task)
+    if mix:
+        return envs.make_mixed_vec(num_envs, mix, autoreset_mode=autoreset_mode, threads=threads, **kwargs)
     return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, threads=threads, **kwargs)
 
 
@@ -89,10 +93,11 @@ class AsvDockingTorchEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, num_envs: int, env_id: str = "AsvDocking-v0", *, kwargs: dict | None = None,
-                 task: dict | None = None, device: str = "cpu", threads: int | None = None):
+                 task: dict | None = None, device: str = "cpu", threads: int | None = None,
+                 mix: list[str] | None = None):
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.env_id = env_id
-        self.vec = make_vec_env(num_envs, env_id, kwargs, task, threads=threads)
+        self.vec = make_vec_env(num_envs, env_id, kwargs, task, threads=threads, mix=mix)
         self._task = task_lib.DockingTask(**(task or {}))
         self._box: tuple[float, float, float] | None = None  # training docking box (set_training_box)
         self._slip_mask: np.ndarray | None = None  # vessels that start behind the piers (set_slip_starts)
@@ -289,14 +294,15 @@ class AsvDockingTorchEnv(EnvBase):
         mask = np.asarray(vessels, dtype=bool).reshape(-1)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"vessels must be a bool mask of shape ({self.num_envs},), got {mask.shape}")
-        if mask.any() and not slip_regions(self.vec.chunks[0].sim.harbour):
-            raise ValueError("slip starts need a harbour with piers beside the berth")
+        lacking = [i for i in np.flatnonzero(mask) if not slip_regions(self.vec.vessel_harbour(i))]
+        if lacking:
+            raise ValueError(f"slip starts need a harbour with piers beside the berth; vessels {lacking} have none")
         self._slip_mask = mask
 
     def _draw_slip_start(self, i: int) -> np.ndarray:
         rng = self.vec._rngs[i]
-        harbour = self.vec.chunks[0].sim.harbour
-        cfg = self.vec.config
+        harbour = self.vec.vessel_harbour(i)
+        cfg = self.vec.vessel_config(i)
         regions = slip_regions(harbour)
         bx, by = harbour.berth.x, harbour.berth.y
         for _ in range(10_000):
@@ -319,7 +325,7 @@ class AsvDockingTorchEnv(EnvBase):
     def _draw_berth_start(self, i: int) -> np.ndarray:
         _, radius, spread = self._berth_starts
         rng = self.vec._rngs[i]
-        harbour = self.vec.chunks[0].sim.harbour
+        harbour = self.vec.vessel_harbour(i)
         berth = harbour.berth
         for _ in range(10_000):
             rho = np.sqrt(rng.uniform(4.0**2, radius**2))

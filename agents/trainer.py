@@ -99,14 +99,15 @@ class Trainer:
         and ``self.env``, the transformed env the collector steps."""
         from torchrl.envs import Compose, ObservationNorm, RewardSum, StepCounter, TransformedEnv
 
-        from .config import training_dwell_box, training_task
+        from .config import training_dwell_box, training_ids, training_task
         from .shaping import DockingShaping
         from .torchrl_env import ActionMap, AsvDockingTorchEnv
 
         cfg = self.cfg
         # The training env may dock only in a tighter box (env.train_box_*); evaluation uses env.task.
         self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs.overrides(),
-                                           task=training_task(cfg.env), threads=cfg.collector.env_threads)
+                                           task=training_task(cfg.env), threads=cfg.collector.env_threads,
+                                           mix=training_ids(cfg.env) if cfg.env.mix else None)
         if cfg.env.train_dwell_steps:
             self.base_env.set_dwell(cfg.env.train_dwell_steps, training_dwell_box(cfg.env))
         self.base_env.set_seed(cfg.seed)
@@ -116,8 +117,9 @@ class Trainer:
         transforms = [RewardSum()]
         shaping = cfg.env.shaping
         if shaping.active:
-            harbour = self.base_env.vec.chunks[0].sim.harbour
-            transforms.append(DockingShaping(shaping, harbour.name, harbour.berth_index))
+            vec = self.base_env.vec
+            berths = [(h.name, h.berth_index) for h in map(vec.vessel_harbour, range(vec.num_envs))]
+            transforms.append(DockingShaping(shaping, *berths[0], berths=berths))
         transforms += [self.obs_norm, StepCounter()]
         if cfg.env.action_map != "env":
             transforms.append(ActionMap(cfg.env.action_map))
@@ -215,21 +217,34 @@ class Trainer:
     def _build_evaluator(self) -> None:
         """``self.evaluator`` on the run's fixed evaluation starts (``eval_starts.json``, drawn on
         the first start from the full start distribution, not the curriculum's)."""
-        from .outcome_rates import Evaluator, draw_starts
+        from common.io import write_json
+
+        from .config import training_ids
+        from .outcome_rates import Evaluator, MixEvaluator, draw_starts
 
         cfg = self.cfg
+        kwargs, task = cfg.env.kwargs.overrides(), cfg.env.task.overrides()
         eval_path = self.run_dir / "eval_starts.json"
+        rule = "start k = gymnasium.make(env_id).reset(seed=seed + k)"
+        if not cfg.env.mix:
+            if eval_path.is_file():
+                starts = np.array(json.loads(eval_path.read_text())["starts"])
+            else:
+                starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed, kwargs, task)
+                write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed, "rule": rule,
+                                       "starts": starts.tolist()})
+            self.evaluator = Evaluator(cfg.env.env_id, starts, kwargs, task, batch=64)
+            return
+        # A mix: the episodes split evenly across its ids (at least one each), each id's starts its own.
+        ids = training_ids(cfg.env)
         if eval_path.is_file():
-            starts = np.array(json.loads(eval_path.read_text())["starts"])
+            per_id = {k: np.array(v) for k, v in json.loads(eval_path.read_text())["starts"].items()}
         else:
-            starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed,
-                                 cfg.env.kwargs.overrides(), cfg.env.task.overrides())
-            from common.io import write_json
-            write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed,
-                                   "rule": "start k = gymnasium.make(env_id).reset(seed=seed + k)",
-                                   "starts": starts.tolist()})
-        self.evaluator = Evaluator(cfg.env.env_id, starts, cfg.env.kwargs.overrides(), cfg.env.task.overrides(),
-                                   batch=64)
+            k = max(1, -(-cfg.logging.eval_episodes // len(ids)))
+            per_id = {i: draw_starts(i, k, cfg.logging.eval_seed, kwargs, task) for i in ids}
+            write_json(eval_path, {"mix": ids, "seed": cfg.logging.eval_seed, "rule": rule,
+                                   "starts": {i: s.tolist() for i, s in per_id.items()}})
+        self.evaluator = MixEvaluator({i: Evaluator(i, s, kwargs, task, batch=64) for i, s in per_id.items()})
 
     # ------------------------------------------------------------------ pieces
     def deterministic_policy(self):
@@ -332,6 +347,8 @@ class Trainer:
         summary = {"frames": self.frames, "success": res["success_rate"], "crash": res["crash_rate"],
                    "timeout": res["timeout_rate"], "return": res["mean_return"], "length": res["mean_length"],
                    "episodes": res["episodes"], "wall_s": res["wall_s"]}
+        if "per_id" in res:  # a mix: each id's own rates
+            summary["per_id"] = res["per_id"]
         self.history.append(summary)
         self.export_policy(self.run_dir / "policy.pt", summary)
         # Every evaluated policy is kept (~0.7 MB each): the best by another criterion can be shipped later.

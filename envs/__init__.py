@@ -109,6 +109,20 @@ def make_vec(num_envs: int, env_id: str = "AsvDocking-v0", **kwargs):
     return AsvDockingVectorEnv(num_envs, **{**VARIANTS[env_id], **kwargs})
 
 
+def make_mixed_vec(num_envs: int, env_ids, **kwargs):
+    """The batched env with its models split evenly across registered ids (domain
+    randomisation): model k has ``env_ids[k % len(env_ids)]``'s settings, with ``kwargs``
+    on top. ``num_envs`` must fill whole models for every id (``hulls_per_model``, 16)."""
+    from .batched import AsvDockingVectorEnv
+
+    ids = list(env_ids)
+    unknown = [i for i in ids if i not in VARIANTS]
+    if not ids or unknown:
+        raise ValueError(f"env_ids must be a non-empty list of registered ids; unknown: {unknown}; "
+                         f"known: {sorted(VARIANTS)}")
+    return AsvDockingVectorEnv(num_envs, mix=[dict(VARIANTS[i]) for i in ids], **kwargs)
+
+
 def level(env_id: str) -> str:
     """The level (``LEVELS`` key) of a registered id; ValueError for an unknown one."""
     for name, ids in LEVELS.items():
@@ -117,4 +131,4 @@ def level(env_id: str) -> str:
     raise ValueError(f"unknown env id {env_id!r}; known: {sorted(VARIANTS)}")
 
 
-__all__ = ["HELD_OUT", "LEVELS", "VARIANTS", "env_version", "level", "make_vec"]
+__all__ = ["HELD_OUT", "LEVELS", "VARIANTS", "env_version", "level", "make_mixed_vec", "make_vec"]

@@ -48,12 +48,16 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
     * ``threads``: models stepped at once, each on its own thread (default: the cores this
       process may use, ``common.threads.compute_threads``); any count gives the same bits;
     * ``physics``: ``"plugin"`` (the engine plugin applies the water forces), ``"kernel"``
-      (the compiled kernel does) or ``"auto"`` (the plugin where it is built); the same bits.
+      (the compiled kernel does) or ``"auto"`` (the plugin where it is built); the same bits;
+    * ``mix``: a list of keyword-argument dicts, one per variant (``envs.make_mixed_vec``):
+      model k is built with ``mix[k % len(mix)]`` under the other keyword arguments, so
+      the vessels are split evenly across the variants, one whole model each (domain
+      randomisation; a model's hulls share its harbour, berth, sensors and faults).
     """
 
     def __init__(self, num_envs: int, *, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, hulls_per_model: int = 16, threads: int | None = None,
-                 physics: str = "auto", **kwargs):
+                 physics: str = "auto", mix: list[dict] | None = None, **kwargs):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         try:
@@ -68,12 +72,17 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if threads is not None and (int(threads) != threads or threads < 1):
             raise ValueError(f"threads must be None (common.threads.compute_threads) or an integer >= 1, "
                              f"got {threads!r}")
-        self.config = DockingConfig.from_kwargs(**kwargs)
         self.num_envs = int(num_envs)
         k = int(hulls_per_model)
         bounds = list(range(0, self.num_envs, k)) + [self.num_envs]
         self.slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-        self.chunks = [self.config.build(sl.stop - sl.start, physics) for sl in self.slices]
+        variants = self._variant_configs(mix, kwargs, k)
+        self.config = variants[0]
+        #: the DockingConfig each model (chunk) was built from
+        self.chunk_configs = [variants[i % len(variants)] for i in range(len(self.slices))]
+        self.chunks = [c.build(sl.stop - sl.start, physics) for c, sl in zip(self.chunk_configs, self.slices)]
+        #: (N,) the chunk (model) each vessel lives in
+        self.chunk_of = np.repeat(np.arange(len(self.slices)), [sl.stop - sl.start for sl in self.slices])
         # Models step on a pool of threads: each has its own MjModel and MjData, and the compiled
         # control step releases the GIL, so the chunks run in parallel; each one's arithmetic is
         # unchanged, so the trajectories are the same for any thread count.
@@ -89,6 +98,31 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._needs_reset = np.ones(self.num_envs, dtype=bool)
         self._renderer = None
+
+    def _variant_configs(self, mix, kwargs: dict, hulls_per_model: int) -> list[DockingConfig]:
+        if mix is None:
+            return [DockingConfig.from_kwargs(**kwargs)]
+        if not isinstance(mix, (list, tuple)) or not mix or not all(isinstance(m, dict) for m in mix):
+            raise ValueError(f"mix must be a non-empty list of keyword-argument dicts, got {mix!r}")
+        if self.num_envs % (hulls_per_model * len(mix)):
+            raise ValueError(f"num_envs must be a multiple of hulls_per_model x len(mix) = "
+                             f"{hulls_per_model} x {len(mix)} (one whole model per variant and round), "
+                             f"got {self.num_envs}")
+        configs = [DockingConfig.from_kwargs(**{**m, **kwargs}) for m in mix]  # the caller's keywords win, as in make_vec
+        spaces = [c.spaces()[0] for c in configs]
+        if any(sp != spaces[0] for sp in spaces):
+            raise ValueError("the variants of a mix must share one observation space (task and sensor range)")
+        if len({c.frame_skip for c in configs}) != 1:
+            raise ValueError("the variants of a mix must share one control step (frame_skip)")
+        return configs
+
+    def vessel_harbour(self, i: int):
+        """The harbour (with its active berth) vessel ``i`` docks in."""
+        return self.chunks[int(self.chunk_of[i])].sim.harbour
+
+    def vessel_config(self, i: int) -> DockingConfig:
+        """The DockingConfig of vessel ``i``'s model."""
+        return self.chunk_configs[int(self.chunk_of[i])]
 
     @property
     def dt(self) -> float:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 
 import gymnasium as gym
 import numpy as np
@@ -158,9 +157,8 @@ class AsvDockingEnv(gym.Env):
     def render(self):
         if self.render_mode == "human":
             if self._viewer is None:
-                import mujoco.viewer
-
-                self._viewer = mujoco.viewer.launch_passive(self.sim.model, self.sim.data)
+                from .rendering import HumanViewer
+                self._viewer = HumanViewer(self.sim.model, self.sim.data)
             self._viewer.sync()  # MuJoCo's viewer shows the state as it is: the env keeps stepping
             return None
         if self.render_mode != "rgb_array":
@@ -174,11 +172,7 @@ class AsvDockingEnv(gym.Env):
 
     def close(self):
         if getattr(self, "_viewer", None) is not None:
-            self._viewer.close()
-            # the viewer runs on its own thread: let it finish before the model and data go away
-            deadline = time.monotonic() + 5.0
-            while self._viewer.is_running() and time.monotonic() < deadline:
-                time.sleep(0.01)
+            self._viewer.close()  # waits for the viewer's thread: it reads the model and data freed below
             self._viewer = None
         if self._renderer is not None:
             self._renderer.close()

@@ -35,6 +35,18 @@ if [ -z "${DOCKBENCH_NO_CHROMIUM:-}" ] && ! command -v chromium-headless-shell >
   fi
 fi
 
+# Optional: Xvfb, a virtual display for the test of render_mode="human" (MuJoCo's viewer) and
+# of examples/play.py (tests/envs/test_render.py skips without it).
+if ! command -v xvfb-run >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        xvfb xauth >/dev/null; } \
+      || echo "note: could not install xvfb; the human render mode's test will skip" >&2
+  else
+    echo "note: xvfb not installed (needs root and apt-get); the human render mode's test will skip" >&2
+  fi
+fi
+
 PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv

@@ -4,6 +4,8 @@ Subcommands:
 
 * ``demo``       one docking episode with the scripted controller: outcome + map PNG
 * ``train``      train the TorchRL PPO docking agent (``agents/train.py``; ``--help`` there)
+* ``finetune-tree``  fine-tune a linear model tree's leaf models with PPO, splits fixed
+                 (``agents/train.py``, ``agents/tree_actor.py``)
 * ``starts``     the fixed 1000-start sets under ``results/starts/`` (``bench/starts.py``)
 * ``evaluate``   run a controller (policy, tree, tree beside policy) from a start set and record
                  every episode; Table I scores (``bench/rollouts.py``)
@@ -14,6 +16,7 @@ Subcommands:
 * ``figures``    the paper's figures: paths, attributions, tree path, GIF (``bench/figures.py``)
 * ``compare-explainers``  LMT eq. 8 against Kernel SHAP, LIME, Integrated Gradients
                  (``bench/explainers.py``)
+* ``suite``      controllers on every variant's fixed starts, by level, with intervals (``bench/suite.py``)
 * ``rules``      a tree on one page: rules and leaf equations in physical units, reach (``bench/rules.py``)
 * ``export``     a tree as one self-contained C function or an ONNX model (``bench/export_tree.py``)
 * ``view``       an episode viewer: one self-contained HTML page from saved rollouts (``bench/viewer.py``)
@@ -77,6 +80,12 @@ def _train(args: argparse.Namespace) -> int:
     return train.main(args.rest)
 
 
+def _finetune_tree(args: argparse.Namespace) -> int:
+    from agents import train
+
+    return train.finetune_tree_main(args.rest)
+
+
 def _bench_env(args: argparse.Namespace) -> int:
     from bench import bench_env
 
@@ -101,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
                        add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=_train)
-    for name, text in (("starts", "the fixed start sets (dockbench starts --help)"),
+    for name, text in (("finetune-tree", "fine-tune a tree's leaf models with PPO (dockbench finetune-tree --help)"),
+                       ("starts", "the fixed start sets (dockbench starts --help)"),
                        ("evaluate", "run a controller from a start set and score it (dockbench evaluate --help)"),
                        ("distill", "distil the policy into a linear model tree (dockbench distill --help)"),
                        ("matrix", "the benchmark matrix over tree settings (dockbench matrix --help)"),
@@ -110,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                        ("compare-explainers", "LMT eq. 8 vs SHAP, LIME, IG (dockbench compare-explainers --help)"),
                        ("rules", "a tree on one page: rules and leaf equations in physical units, and its reach"),
                        ("export", "a tree as one C function or an ONNX model (dockbench export --help)"),
-                       ("view", "an episode viewer page (HTML) from saved rollouts (dockbench view --help)")):
+                       ("view", "an episode viewer page (HTML) from saved rollouts (dockbench view --help)"),
+                       ("suite", "controllers on every variant's fixed starts, by level (dockbench suite --help)")):
         sub.add_parser(name, help=text)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
@@ -136,12 +147,13 @@ def _forward(module: str):
     return run
 
 
-_FORWARDED = {"train": _train, "bench-lmt": _bench_lmt, "starts": _forward("bench.starts"),
+_FORWARDED = {"train": _train, "finetune-tree": _finetune_tree, "bench-lmt": _bench_lmt,
+              "starts": _forward("bench.starts"),
               "evaluate": _forward("bench.rollouts"), "distill": _forward("bench.distill"),
               "matrix": _forward("bench.matrix"), "benchmark": _forward("bench.table1"),
               "figures": _forward("bench.figures"), "compare-explainers": _forward("bench.explainers"),
               "rules": _forward("bench.rules"), "export": _forward("bench.export_tree"),
-              "view": _forward("bench.viewer")}
+              "view": _forward("bench.viewer"), "suite": _forward("bench.suite")}
 #: Old subcommand names, still accepted: "explain" is the LMT's eq. 8 (``lmt``), not a command.
 RENAMED = {"explain": "figures", "explainers": "compare-explainers"}
 

@@ -1,36 +1,52 @@
-"""The benchmark matrix: tree settings × data rounds × seeds (× env ids), scored as in Table I.
+"""The benchmark matrix: methods × surrogate families × tree settings × data rounds × seeds
+(× env ids), scored as in Table I.
 
-Axes: ``max_leaves`` × ``max_depth`` × ``min_samples_leaf`` × ``rounds`` × ``seeds`` ×
-``rules`` × ``envs``. Work is shared where the result does not depend on the axis:
+Axes: ``methods`` × ``families`` × ``max_leaves`` × ``max_depth`` × ``min_samples_leaf`` ×
+``rounds`` × ``seeds`` × ``envs``. A method is how the data are collected and the surrogate
+fitted (``bench.distill.METHODS``: ``failed``, the paper's rule, default; ``dagger``,
+``crash``, ``prune``, ``groups``), a family the surrogate (``bench.surrogates.FAMILIES``:
+``lmt`` default, ``cart``, ``lgbm``, ``mlp``); ``prune`` and ``groups`` need ``lmt`` (other
+pairs are refused). Work is shared where the result does not depend on the axis:
 
 * one distillation data collection (``bench.distill.Distiller``, resumable per round,
-  ``rounds = max(rounds axis)``, collection tree from the base config, default 681
-  leaves) per (env, seed, rule) under ``data/<env>_s<seed>_<rule>/``; each cell refits
-  on the data of rounds 0 … r with ``bench.distill.fit_on`` and its own tree settings.
-  With ``collection="own"`` (``--collection own``) each tree setting collects its own data
-  instead (``data/<env>_s<seed>_<rule>_L<leaves>_D<depth>_m<msl>/``): the paper's rule
-  refits a tree on the states where *that* tree failed, which a collection by another
-  (bigger) tree does not show it;
+  ``rounds = max(rounds axis)``, collection tree from the base config, default a 681-leaf
+  LMT) per (env, seed, method) under ``data/<env>_s<seed>_<method>/``; each cell refits
+  on the data of rounds 0 … r with ``bench.distill.fit_on``, its family and its own tree
+  settings. With ``collection="own"`` (``--collection own``) each (method, family, tree
+  setting) collects its own data instead (``data/<env>_s<seed>_<method>_L<leaves>_D<depth>
+  _m<msl>[_<family>]/``, no family part for ``lmt``): the paper's rule refits a tree on
+  the states where *that* tree failed, which a collection by another (bigger) tree does not
+  show it. Round 0 (random states and policy rollouts), the held-out run and the check
+  batch's policy rates do not depend on the tree: collections that agree on them
+  (``DistillConfig.round0_key``: all methods but ``crash``, whose round-0 weights depend on
+  its parameters) copy them from the first (``Distiller``'s ``reuse``);
 * one policy run from the fixed starts per env (``policy_<env>.npz``): Table I on the
-  policy's trajectories is the cell's tree relabelled beside it (``rollouts.relabel``,
+  policy's trajectories is the cell's surrogate relabelled beside it (``rollouts.relabel``,
   no simulation);
-* one tree-driven run per cell, the policy beside it: the tree's outcome rates, the
-  crash gap to the policy, fidelity on the tree's own trajectories.
+* one surrogate-driven run per cell, the policy beside it: the outcome rates, the crash gap
+  to the policy, fidelity on the surrogate's own trajectories.
+
+A cell's id is ``<env>|s<seed>|<method>|r<rounds>|L<leaves>|D<depth>|m<msl>``, with
+``|<family>`` appended for a family other than ``lmt``; ``cells.csv`` rows without
+``method`` / ``family`` columns (their ``rule`` column naming the method) read as that
+method and ``lmt``, and a ``spec.json`` with ``rules`` as its ``methods``.
 
 Each cell records fidelity (per-output MAE in kN / deg and % of range, steps < cut),
-outcome rates and gaps, fit time, leaf count and depth range, latency (median
-``predict_explain_one`` per state, and ``predict_explain`` on 4096 states ÷ 4096), git
-revision, seed, and 95 % intervals (``common.stats``): ``*_lo`` / ``*_hi`` columns for the
+outcome rates and gaps, fit time, leaf count and depth range, parameter count, latency
+(median ``predict_explain_one`` per state, and ``predict_explain`` on 4096 states ÷ 4096),
+git revision, seed, and 95 % intervals (``common.stats``): ``*_lo`` / ``*_hi`` columns for the
 Wilson interval of each crash and docking rate, Newcombe's paired interval of the crash
 and docking gaps (with the exact McNemar p, ``*_gap_p``), and the episode-bootstrap
-interval of each MAE % and of the max over outputs. ``cells.csv`` holds one row per
+interval of each MAE % and of the max over outputs. Depth range and latency (they need
+eq. 8's attributions) are "n/a" for families other than ``lmt``, and so is the leaf count
+of the MLP. ``cells.csv`` holds one row per
 finished cell and is rewritten atomically after every cell (a cell is in the file
 complete or not at all); only the main process writes it, and it writes the cell's
 per-start outcome codes (``outcomes/<cell>.npz``: tree and policy outcome of each start)
 just before the row, so cells can be compared start by start without simulating again.
 Rows of an older ``cells.csv`` without the interval columns load as they are (blanks).
-A rerun of the same matrix skips the cells already in it, so a killed matrix resumes
-where it stopped; cells in flight at the kill are recomputed, none is recorded twice.
+A rerun of the same matrix skips the cells already in it (and the collections and policy
+runs only they need), so a killed matrix resumes where it stopped; cells in flight at the kill are recomputed, none is recorded twice.
 The fixed part of the spec (teacher, starts, distillation config) must match on resume;
 axes may grow.
 
@@ -40,6 +56,10 @@ and which settings are statistically tied with the best one (lowest mean crash g
 tied when Newcombe's paired interval of the crash-rate difference to the best, over the
 (seed, start) pairs both ran, contains 0. ``dockbench matrix --name N --compare A B``
 prints that paired test for two cells from the stored outcomes, running nothing.
+Plots: MAE, crash gap, fit time and depth against ``max_leaves``, and ``pareto.png``:
+leaves (log) against the crash gap, every cell a point with its 95 % interval, one line
+per (method, family) through the means over seeds; an MLP (no leaves) sits at the leaf
+budget of the LMT it was sized against.
 
 Backends: local spawn processes (``--workers``, default 2 = this machine's cores;
 1 runs in this process) or ``--backend ray`` (the ``ray`` extra, ``pip install -e '.[ray]'``):
@@ -52,13 +72,14 @@ the teacher file at the same paths as this process (one machine, or a shared fil
 with the project installed on every node).
 
 CLI (``dockbench matrix``): ``--name N --policy P|scripted|SPEC --leaves 32,64 --depth
-none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--rules
-failed,all] [--n 1000] [--cut 800] [--set key=value ...]`` (``--set`` keys are
-``DistillConfig`` fields, ``tree.<arg>`` for the collection tree; ``env_kwargs`` also
-apply to the evaluation env). Seeds default to 0, 1, 2: three distillations per setting,
-so the summary can say how much a setting's result moves with the seed. Output:
-``results/matrix/<name>/{cells.csv, summary.md, spec.json, outcomes/, *.png}``.
-``--policy`` also takes a controller of your own (``sb3:MODEL.zip``, ``MODULE:ATTR``,
+none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--methods
+failed,dagger,crash,prune,groups] [--families lmt,cart,lgbm,mlp] [--n 1000] [--cut 800]
+[--set key=value ...]`` (``--set`` keys are ``DistillConfig`` fields other than method and
+family, e.g. the methods' parameters ``beta0=0.5``, ``tree.<arg>`` for the collection tree;
+``env_kwargs`` also apply to the evaluation env). Seeds default to 0, 1, 2: three
+distillations per setting, so the summary can say how much a setting's result moves with
+the seed. Output: ``results/matrix/<name>/{cells.csv, summary.md, spec.json, outcomes/,
+*.png}``. ``--policy`` also takes a controller of your own (``sb3:MODEL.zip``, ``MODULE:ATTR``,
 ``FILE.py:ATTR``; ``bench.controllers``), loaded again in each worker process from the
 same spec; one that cannot be scored is refused before the matrix folder is written.
 """
@@ -85,9 +106,11 @@ from bench.timing import per_pass, predict_explain_one_times
 from common.paths import output, package_path
 from common.threads import set_threads, thread_env
 
-AXES = ("envs", "seeds", "rules", "rounds", "max_leaves", "max_depth", "min_samples_leaf")
+AXES = ("envs", "seeds", "methods", "families", "rounds", "max_leaves", "max_depth", "min_samples_leaf")
+LEGACY_AXES = ("rules",)  # a spec.json's ``rules``: its methods
 COLLECTIONS = ("shared", "own")
 LATENCY_BATCH = 4096
+NA = "n/a"
 
 
 @dataclasses.dataclass
@@ -98,7 +121,8 @@ class MatrixSpec:
     policy: str = "scripted"
     envs: list = dataclasses.field(default_factory=lambda: ["AsvDocking-v0"])
     seeds: list = dataclasses.field(default_factory=lambda: [0, 1, 2])  # ≥ 3: a spread across seeds
-    rules: list = dataclasses.field(default_factory=lambda: ["failed"])
+    methods: list = dataclasses.field(default_factory=lambda: ["failed"])  # bench.distill.METHODS
+    families: list = dataclasses.field(default_factory=lambda: ["lmt"])  # bench.surrogates.FAMILIES
     rounds: list = dataclasses.field(default_factory=lambda: [0])
     max_leaves: list = dataclasses.field(default_factory=lambda: [681])
     max_depth: list = dataclasses.field(default_factory=lambda: [None])
@@ -107,13 +131,33 @@ class MatrixSpec:
     cut: int = 800
     batch: int = 256
     distill: list = dataclasses.field(default_factory=list)  # DistillConfig overrides, key=value
-    # "shared": one collection per (env, seed, rule), by the collection tree, refitted by every
-    # cell; "own": each tree setting collects with its own tree, so a small tree is refitted on
-    # the states of its own failures (the paper's rule), not on those of a bigger tree
+    # "shared": one collection per (env, seed, method), by the collection tree, refitted by every
+    # cell; "own": each (method, family, tree setting) collects with its own surrogate, so a small
+    # tree is refitted on the states of its own failures (the paper's rule), not on those of a bigger tree
     collection: str = "shared"
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MatrixSpec":
+        """From a dict of fields; ``rules`` (a spec.json's) is read as ``methods``."""
+        d = dict(d)
+        if "rules" in d:
+            rules = d.pop("rules")
+            if "methods" in d and d["methods"] != rules:
+                raise ValueError(f"rules {rules!r} and methods {d['methods']!r} disagree; give methods only")
+            if not isinstance(rules, list) or "all" in rules:
+                raise ValueError(f"rules must be a list of methods {list(_methods())}, got {rules!r} (rule 'all' "
+                                 "is method 'dagger' with --set beta0=0)")
+            d["methods"] = rules
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown matrix spec fields {unknown}; allowed: {sorted(names)}")
+        return cls(**d)
 
     def __post_init__(self) -> None:
         import envs
+        from bench import surrogates
+        from bench.distill import LMT_ONLY
 
         if not self.name or "/" in self.name or self.name.startswith("."):
             raise ValueError(f"name must be a plain directory name, got {self.name!r}")
@@ -126,9 +170,14 @@ class MatrixSpec:
         bad = [e for e in self.envs if e not in envs.VARIANTS]
         if bad:
             raise ValueError(f"unknown env ids {bad}; known: {sorted(envs.VARIANTS)}")
-        bad = [r for r in self.rules if r not in ("failed", "all")]
+        for axis, allowed in (("methods", _methods()), ("families", surrogates.FAMILIES)):
+            bad = [m for m in getattr(self, axis) if m not in allowed]
+            if bad:
+                raise ValueError(f"{axis} must be among {list(allowed)}, got {bad}")
+        bad = [f"{m} × {f}" for m in self.methods for f in self.families if m in LMT_ONLY and f != "lmt"]
         if bad:
-            raise ValueError(f"rules must be 'failed' or 'all', got {bad}")
+            raise ValueError(f"methods {list(LMT_ONLY)} shape how a linear model tree grows and need family 'lmt'; "
+                             f"refused pairs: {bad} (run them as a matrix with families ['lmt'])")
         ints = {"seeds": (0, 4000), "rounds": (0, 100), "max_leaves": (1, 1_000_000),
                 "min_samples_leaf": (1, 10_000_000)}
         for axis, (lo, hi) in ints.items():
@@ -144,25 +193,39 @@ class MatrixSpec:
                 raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
         if self.collection not in COLLECTIONS:
             raise ValueError(f"collection must be one of {list(COLLECTIONS)}, got {self.collection!r}")
-        for env_id in self.envs:  # validates the overrides early
-            self.distill_config(env_id, self.seeds[0], self.rules[0])
+        from agents.config import parse_assignment
 
-    def distill_config(self, env_id: str, seed: int, rule: str, tree: dict | None = None):
-        """The collection's DistillConfig; ``tree``: the cell's settings, for an own collection."""
+        for item in self.distill:
+            if parse_assignment(item)[0] in ("method", "family", "rule"):
+                raise ValueError(f"distill override {item!r}: method and family are the matrix's axes "
+                                 "(methods, families; --methods, --families), not --set values")
+        # Every cell's settings, validated early (a prune cell needs max_leaves <= prune_from_leaves).
+        for env_id in self.envs:
+            for method, family, leaves, depth, msl in itertools.product(self.methods, self.families, self.max_leaves,
+                                                                        self.max_depth, self.min_samples_leaf):
+                tree = {"max_leaves": leaves, "max_depth": depth, "min_samples_leaf": msl}
+                self.distill_config(env_id, self.seeds[0], method, tree, family)
+            for method in self.methods:  # the shared collection's own tree
+                self.distill_config(env_id, self.seeds[0], method)
+
+    def distill_config(self, env_id: str, seed: int, method: str, tree: dict | None = None, family: str = "lmt"):
+        """The collection's DistillConfig; ``tree`` and ``family``: the cell's, for an own collection."""
         from bench.distill import DistillConfig
 
         base = DistillConfig().override(list(self.distill))
-        cfg = dataclasses.replace(base, env_id=env_id, seed=int(seed), rule=rule, rounds=max(self.rounds))
+        cfg = dataclasses.replace(base, env_id=env_id, seed=int(seed), method=method, family=family,
+                                  rounds=max(self.rounds))
         if tree is not None:
             cfg = dataclasses.replace(cfg, tree={**cfg.tree, **tree})
-            cfg.__post_init__()
         return cfg
 
-    def collections(self) -> list[tuple[str, int, str, dict | None]]:
-        """(env, seed, rule, tree settings or None) of every data collection the cells use."""
+    def collections(self, cells: list[dict] | None = None) -> list[tuple[str, int, str, dict | None, str]]:
+        """(env, seed, method, tree settings or None, family) of every data collection ``cells`` (default:
+        all the matrix's) use."""
         keys = []
-        for c in self.cells():
-            key = (c["env_id"], c["seed"], c["rule"], cell_tree(c) if self.collection == "own" else None)
+        own = self.collection == "own"
+        for c in self.cells() if cells is None else cells:
+            key = (c["env_id"], c["seed"], c["method"], cell_tree(c) if own else None, c["family"] if own else "lmt")
             if key not in keys:
                 keys.append(key)
         return keys
@@ -174,9 +237,10 @@ class MatrixSpec:
 
     def cells(self) -> list[dict]:
         out = []
-        for env_id, seed, rule, r, leaves, depth, msl in itertools.product(*(getattr(self, a) for a in AXES)):
-            c = {"env_id": env_id, "seed": seed, "rule": rule, "rounds": r, "max_leaves": leaves,
-                 "max_depth": depth, "min_samples_leaf": msl}
+        for env_id, seed, method, family, r, leaves, depth, msl in itertools.product(*(getattr(self, a)
+                                                                                        for a in AXES)):
+            c = {"env_id": env_id, "seed": seed, "method": method, "family": family, "rounds": r,
+                 "max_leaves": leaves, "max_depth": depth, "min_samples_leaf": msl}
             c["cell"] = cell_id(c)
             out.append(c)
         return out
@@ -185,29 +249,47 @@ class MatrixSpec:
         return Path(root or default_dir()) / self.name
 
 
+def _methods() -> tuple:
+    from bench.distill import METHODS
+
+    return METHODS
+
+
 def default_dir() -> Path:
     """The matrices' parent folder: ``results/matrix`` under the current directory (``common.paths``)."""
     return output("results", "matrix")
 
 
+def method_of(r: dict) -> str:
+    """A cell's (or CSV row's) method; a row with a ``rule`` column instead names it there."""
+    return r.get("method") or r.get("rule") or "failed"
+
+
+def family_of(r: dict) -> str:
+    """A cell's (or CSV row's) surrogate family; rows without the column are ``lmt``."""
+    return r.get("family") or "lmt"
+
+
 def cell_id(c: dict) -> str:
     depth = "none" if c["max_depth"] in (None, "none", "") else int(c["max_depth"])
-    return (f"{c['env_id']}|s{int(c['seed'])}|{c['rule']}|r{int(c['rounds'])}|L{int(c['max_leaves'])}|D{depth}"
-            f"|m{int(c['min_samples_leaf'])}")
+    family = family_of(c)
+    return (f"{c['env_id']}|s{int(c['seed'])}|{method_of(c)}|r{int(c['rounds'])}|L{int(c['max_leaves'])}|D{depth}"
+            f"|m{int(c['min_samples_leaf'])}" + ("" if family == "lmt" else f"|{family}"))
 
 
 def cell_tree(c: dict) -> dict:
-    """The LinearModelTree settings a cell varies."""
+    """The tree settings a cell varies (the surrogate's size)."""
     return {"max_leaves": int(c["max_leaves"]), "max_depth": None if c["max_depth"] in (None, "none", "") else
             int(c["max_depth"]), "min_samples_leaf": int(c["min_samples_leaf"])}
 
 
-def data_dir(out: Path, env_id: str, seed: int, rule: str, tree: dict | None = None) -> Path:
-    """A collection's folder: shared by the cells of (env, seed, rule), or one tree setting's own."""
-    name = f"{env_id}_s{int(seed)}_{rule}"
+def data_dir(out: Path, env_id: str, seed: int, method: str, tree: dict | None = None, family: str = "lmt") -> Path:
+    """A collection's folder: shared by the cells of (env, seed, method), or one (family, tree setting)'s own."""
+    name = f"{env_id}_s{int(seed)}_{method}"
     if tree is not None:
         depth = "none" if tree["max_depth"] is None else tree["max_depth"]
-        name += f"_L{tree['max_leaves']}_D{depth}_m{tree['min_samples_leaf']}"
+        name += f"_L{tree['max_leaves']}_D{depth}_m{tree['min_samples_leaf']}" + ("" if family == "lmt" else
+                                                                                  f"_{family}")
     return out / "data" / name
 
 
@@ -244,7 +326,7 @@ def eval_setting(spec: MatrixSpec, env_id: str):
     sset = starts_lib.load(env_id)
     if spec.n > len(sset):
         raise ValueError(f"n must be at most the {len(sset)} starts of {sset.path}, got {spec.n}")
-    cfg = spec.distill_config(env_id, spec.seeds[0], spec.rules[0])
+    cfg = spec.distill_config(env_id, spec.seeds[0], spec.methods[0])
     kw = {**sset.env_kwargs, **cfg.env_kwargs}
     return sset.starts[: spec.n], kw, {"starts_path": sset.path, "starts_seed": sset.seed,
                                         "starts_sha256": sset.sha256}
@@ -261,14 +343,16 @@ def teacher(spec_policy: str, env_id: str):
     return _TEACHERS[key]
 
 
-def prepare(spec: MatrixSpec, out: Path, log=print, workers: int = 1) -> None:
-    """Data collections and policy runs the cells share (each resumable / cached).
+def prepare(spec: MatrixSpec, out: Path, log=print, workers: int = 1, cells: list[dict] | None = None) -> None:
+    """Data collections and policy runs the cells share (each resumable / cached), for ``cells``
+    (default: every cell; cells already recorded need none).
 
     ``workers`` processes split each rollout (``bench.rollouts.run``; results do not depend on it).
     """
     from bench.distill import Distiller
 
-    for env_id in spec.envs:
+    cells = spec.cells() if cells is None else cells
+    for env_id in dict.fromkeys(c["env_id"] for c in cells):
         pol, info = teacher(spec.policy, env_id)
         p = out / f"policy_{env_id}.npz"
         if not p.exists():
@@ -278,16 +362,20 @@ def prepare(spec: MatrixSpec, out: Path, log=print, workers: int = 1) -> None:
                               workers=workers)
             ro.save(p)
             log(f"policy run {env_id}: {len(starts)} starts in {time.perf_counter() - t0:.1f} s")
-        for env_c, seed, rule, tree in spec.collections():
+        donors: dict = {}  # round0_key → the first collection with it: the others copy its round 0
+        for env_c, seed, method, tree, family in spec.collections(cells):
             if env_c != env_id:
                 continue
-            where = data_dir(out, env_id, seed, rule, tree)
-            cfg = _grow_rounds(spec.distill_config(env_id, seed, rule, tree), where)
-            d = Distiller(cfg, pol, where, resume=True, teacher_info=info, log=None, workers=workers)
+            where = data_dir(out, env_id, seed, method, tree, family)
+            cfg = _grow_rounds(spec.distill_config(env_id, seed, method, tree, family), where)
+            key = json.dumps(cfg.round0_key(), sort_keys=True)
+            d = Distiller(cfg, pol, where, resume=True, teacher_info=info, log=None, workers=workers,
+                          reuse=donors.get(key))
             if len(d.metrics) < cfg.rounds + 1:
                 t0 = time.perf_counter()
                 d.run()
                 log(f"data {where.name}: rounds 0-{cfg.rounds} in {time.perf_counter() - t0:.1f} s")
+            donors.setdefault(key, where)
 
 
 def _grow_rounds(cfg, run_dir: Path):
@@ -301,9 +389,16 @@ def _grow_rounds(cfg, run_dir: Path):
     p = run_dir / "config.json"
     if not p.exists():
         return cfg
+    from bench.distill import DistillConfig
+
     saved = json.loads(p.read_text())
     have = saved.get("config", {}).get("rounds")
-    if not isinstance(have, int) or {**saved["config"], "rounds": cfg.rounds} != cfg.to_dict():
+    try:
+        same = DistillConfig.as_saved({**saved["config"], "rounds": cfg.rounds}) == json.loads(json.dumps(
+            cfg.to_dict()))
+    except (KeyError, TypeError, ValueError):
+        same = False
+    if not isinstance(have, int) or not same:
         return cfg  # a real difference: Distiller names it
     if have >= cfg.rounds:
         return dataclasses.replace(cfg, rounds=have)
@@ -327,27 +422,32 @@ def latency(tree, X: np.ndarray, repeats: int = 201) -> dict:
 def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
     """Fit, score and time one cell; returns its CSV row (runs in a worker)."""
     from common.provenance import git_revision
+    from bench import surrogates
     from bench.distill import fit_on
 
     t0 = time.perf_counter()
     spec = MatrixSpec(**spec_d)
     out = Path(out)
-    env_id = cell["env_id"]
+    env_id, method, family = cell["env_id"], cell["method"], cell["family"]
     pol, _ = teacher(spec.policy, env_id)
     settings = cell_tree(cell)
-    own = settings if spec.collection == "own" else None
-    tree, fit = fit_on(data_dir(out, env_id, cell["seed"], cell["rule"], own), cell["rounds"], settings,
-                       seed=cell["seed"])
-    ctl = rollouts.TreeController(tree)
+    own = spec.collection == "own"
+    where = data_dir(out, env_id, cell["seed"], method, settings if own else None, family if own else "lmt")
+    tree, fit = fit_on(where, cell["rounds"], settings, seed=cell["seed"], family=family)
+    ctl = rollouts.TreeController(tree, spec.distill_config(env_id, cell["seed"], method).target)
     ro_p = rollouts.relabel(rollouts.Rollouts.load(out / f"policy_{env_id}.npz"), ctl, "tree")
     starts, kw, sinfo = eval_setting(spec, env_id)
     ro_t = rollouts.run(env_id, starts, ctl, pol, batch=spec.batch, env_kwargs=kw, drive_name="tree",
                         beside_name="policy")
     sc = scores_lib.score(ro_p, ro_t, cut=spec.cut)
-    lo, hi = tree.get_depth_range()
-    row = {**{k: cell[k] for k in ("cell", "env_id", "seed", "rule", "rounds", "max_leaves", "min_samples_leaf")},
+    lmt = family == "lmt"
+    lo, hi = tree.get_depth_range() if lmt else (NA, NA)
+    leaves = surrogates.n_leaves(tree)
+    row = {**{k: cell[k] for k in ("cell", "env_id", "seed", "method", "family", "rounds", "max_leaves",
+                                   "min_samples_leaf")},
            "max_depth": "none" if cell["max_depth"] is None else cell["max_depth"],
-           "n_leaves": int(tree.get_n_leaves()), "depth_min": lo, "depth_max": hi,
+           "n_leaves": NA if leaves is None else int(leaves), "depth_min": lo, "depth_max": hi,
+           "n_params": int(surrogates.n_params(tree)),
            "n_fit": fit["n_fit"], "fit_wall_s": round(fit["fit_wall_s"], 4), "fit_cpu_s": round(fit["fit_cpu_s"], 4)}
     for where in ("policy_trajectories", "tree_trajectories"):
         tag = "pol" if where == "policy_trajectories" else "tree"
@@ -376,7 +476,10 @@ def compute_cell(spec_d: dict, out: str, cell: dict) -> dict:
     for name in scores_lib.OUTPUTS:  # Table I's outputs, on the policy's trajectories
         ci = sc["policy_trajectories"][name].get("mae_pct_ci") or [None, None]
         row[f"pol_mae_pct_{name}_lo"], row[f"pol_mae_pct_{name}_hi"] = _r(ci[0]), _r(ci[1])
-    row.update({k: round(v, 4) for k, v in latency(tree, ro_p.obs).items()})
+    if lmt:  # the latency of eq. 8's attributions: only a linear model tree has them
+        row.update({k: round(v, 4) for k, v in latency(tree, ro_p.obs).items()})
+    else:
+        row.update(latency_one_us=NA, latency_batch_us=NA)
     row["git_revision"] = git_revision()
     row["policy"] = spec.policy
     row["cell_s"] = round(time.perf_counter() - t0, 2)
@@ -524,6 +627,22 @@ def _mean_ci(values: list[float], fmt: str) -> str:
     return f"{m:{fmt}} [n/a: 1 seed]" if lo is None else f"{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
 
 
+def _fmt(v, fmt: str) -> str:
+    """A number as ``fmt``; "n/a" for what is not one (a quantity the family does not have)."""
+    x = _num(v)
+    return NA if math.isnan(x) else f"{x:{fmt}}"
+
+
+def _depth(r: dict) -> str:
+    return NA if math.isnan(_num(r["depth_min"])) else f"{r['depth_min']}-{r['depth_max']}"
+
+
+def leaf_count(r: dict) -> float:
+    """A cell's leaves; for a surrogate without leaves (MLP) the leaf budget it was sized to."""
+    x = _num(r["n_leaves"])
+    return _num(r["max_leaves"]) if math.isnan(x) else x
+
+
 def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None = None) -> str:
     """The matrix as markdown: per-cell rows, then per-setting rows over seeds, with intervals and ties.
 
@@ -535,25 +654,26 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
     # max_depth is "none" (unlimited: sorts last) or an int, from memory or as CSV text
     rows = sorted(rows, key=lambda r: (r["env_id"], _num(r["max_leaves"]), _num(r["max_depth"], math.inf),
                                        _num(r["min_samples_leaf"]),
-                                       _num(r["rounds"]), _num(r["seed"]), r["rule"]))
+                                       _num(r["rounds"]), _num(r["seed"]), method_of(r), family_of(r)))
     order = [scores_lib.OUTPUTS[j] for j in scores_lib.PAPER_ORDER]
     cell_ties = _ties(out, {r["cell"]: [r] for r in rows})  # every cell against the best cell, any seed
-    header = ["env", "seed", "rule", "rounds", "max leaves", "max depth", "min leaf", "leaves", "depth", "fit s",
+    header = ["env", "seed", "method", "family", "rounds", "max leaves", "max depth", "min leaf", "leaves", "depth",
+              "fit s",
               *(f"{scores_lib.LABELS[o].split()[0]} %" for o in order), "max %", "max % 95 % CI", "tree-traj max %",
               "policy crash %", "tree crash %", "tree crash 95 % CI", "gap pts", "gap 95 % CI", "McNemar p",
               "crash vs best", "µs one", "µs batch"]
     body = []
     for r in rows:
         p_val = _num(r.get("crash_gap_p"))
-        body.append([r["env_id"], r["seed"], r["rule"], r["rounds"], r["max_leaves"], r["max_depth"],
-                     r["min_samples_leaf"], r["n_leaves"], f"{r['depth_min']}-{r['depth_max']}",
+        body.append([r["env_id"], r["seed"], method_of(r), family_of(r), r["rounds"], r["max_leaves"], r["max_depth"],
+                     r["min_samples_leaf"], r["n_leaves"], _depth(r),
                      f"{_num(r['fit_wall_s']):.2f}", *(f"{_num(r[f'pol_mae_pct_{o}']):.2f}" for o in order),
                      f"{_num(r['pol_max_mae_pct']):.2f}", _ci(r, "pol_max_mae_pct"),
                      f"{_num(r['tree_max_mae_pct']):.2f}",
                      f"{100 * _num(r['policy_crashed_rate']):.1f}", f"{100 * _num(r['tree_crashed_rate']):.1f}",
                      _ci(r, "tree_crashed_rate", ".1f", 100.0), f"{_num(r['crash_gap_points']):+.1f}",
                      _ci(r, "crash_gap", "+.1f"), "" if math.isnan(p_val) else f"{p_val:.3g}",
-                     cell_ties[r["cell"]], f"{_num(r['latency_one_us']):.2f}", f"{_num(r['latency_batch_us']):.3f}"])
+                     cell_ties[r["cell"]], _fmt(r["latency_one_us"], ".2f"), _fmt(r["latency_batch_us"], ".3f")])
     parts = [f"# Matrix {spec.name}", "",
              f"{len(rows)} cells; teacher {spec.policy}; {spec.n} fixed starts per env; fidelity on steps < "
              f"{spec.cut}: MAE in % of range on the policy's trajectories (Table I), max over outputs; "
@@ -562,7 +682,7 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
              "McNemar p). \"crash vs best\": the cell with the lowest crash gap of its env is \"best\"; a cell is "
              "\"tied\" when the paired interval of its tree's crash rate minus the best's, start by start, contains "
              "0 (blank: worse than the best beyond noise; n/a: no stored per-start outcomes).", ""]
-    small = [r for r in rows if _num(r["n_leaves"]) <= 681]
+    small = [r for r in rows if leaf_count(r) <= 681]
     if small:
         best = min(small, key=lambda r: _num(r["pol_max_mae_pct"], float("inf")))
         parts += [f"Best cell with ≤ 681 leaves (lowest max MAE %): `{best['cell']}`: max MAE "
@@ -582,8 +702,8 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
     agg = []
     for key, g in groups.items():  # the setting as columns: its id's "|" would split a markdown cell
         r0 = g[0]
-        agg.append([r0["env_id"], r0["rule"], r0["rounds"], r0["max_leaves"], r0["max_depth"], r0["min_samples_leaf"],
-                    len(g), f"{np.mean([_num(r['n_leaves']) for r in g]):.0f}",
+        agg.append([r0["env_id"], method_of(r0), family_of(r0), r0["rounds"], r0["max_leaves"], r0["max_depth"],
+                    r0["min_samples_leaf"], len(g), _fmt(np.mean([_num(r['n_leaves']) for r in g]), ".0f"),
                     _mean_ci([_num(r["pol_max_mae_pct"]) for r in g], ".2f"),
                     _mean_ci([_num(r["crash_gap_points"]) for r in g], "+.2f"),
                     f"{100 * np.mean([_num(r['tree_crashed_rate']) for r in g]):.1f}", set_ties[key]])
@@ -591,15 +711,33 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
               "Mean over a setting's seeds with a 95 % t-interval across seeds (n/a with one seed). \"crash vs "
               "best\": against the setting of lowest mean crash gap in its env, Newcombe's paired interval of the "
               "tree crash-rate difference over the (seed, start) pairs both ran; \"tied\" when it contains 0.", "",
-              markdown_table(["env", "rule", "rounds", "max leaves", "max depth", "min leaf", "seeds", "leaves (mean)",
+              markdown_table(["env", "method", "family", "rounds", "max leaves", "max depth", "min leaf", "seeds",
+                              "leaves (mean)",
                               "max MAE % (95 % CI over seeds)", "crash gap pts (95 % CI over seeds)",
                               "tree crash % (mean)", "crash vs best"], agg), "",
               f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""]
     return "\n".join(parts)
 
 
+def _save_fig(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    from common.io import write_atomic
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(path, buf.getvalue())
+    return path
+
+
+def _setting_label(method: str, family: str) -> str:
+    return (f", {method}" if method != "failed" else "") + (f", {family}" if family != "lmt" else "")
+
+
 def plots(out: Path, rows: list[dict]) -> list[Path]:
-    """MAE, crash gap, fit time, depth vs leaves; one line per (env, depth, min leaf, rounds), mean over seeds."""
+    """MAE, crash gap, fit time, depth vs leaves, one line per (env, depth, min leaf, rounds, method, family),
+    mean over seeds; and the Pareto plot (``pareto``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -607,7 +745,7 @@ def plots(out: Path, rows: list[dict]) -> list[Path]:
 
     groups: dict = {}
     for r in rows:
-        key = (r["env_id"], r["max_depth"], r["min_samples_leaf"], r["rounds"], r["rule"])
+        key = (r["env_id"], r["max_depth"], r["min_samples_leaf"], r["rounds"], method_of(r), family_of(r))
         groups.setdefault(key, {}).setdefault(int(r["max_leaves"]), []).append(r)
     panels = [("mae", "max MAE over outputs (% of range)", lambda r: _num(r["pol_max_mae_pct"])),
               ("crash_gap", "crash rate, tree − policy (points)", lambda r: _num(r["crash_gap_points"])),
@@ -616,9 +754,11 @@ def plots(out: Path, rows: list[dict]) -> list[Path]:
     written = []
     for stem, ylabel, get in panels:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        for (env_id, depth, msl, rnd, rule), by_leaves in sorted(groups.items(), key=str):
+        for (env_id, depth, msl, rnd, method, family), by_leaves in sorted(groups.items(), key=str):
+            if get is None and family != "lmt":  # no depth range to show
+                continue
             xs = sorted(by_leaves)
-            label = f"depth {depth}, min leaf {msl}, rounds {rnd}" + (f", {rule}" if rule != "failed" else "") \
+            label = f"depth {depth}, min leaf {msl}, rounds {rnd}" + _setting_label(method, family) \
                 + (f", {env_id}" if len({k[0] for k in groups}) > 1 else "")
             if get is None:
                 hi = [np.mean([_num(r["depth_max"]) for r in by_leaves[x]]) for x in xs]
@@ -639,15 +779,63 @@ def plots(out: Path, rows: list[dict]) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         fig.tight_layout()
-        p = out / f"{stem}_vs_leaves.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
-        from common.io import write_atomic
-
-        write_atomic(p, buf.getvalue())
-        written.append(p)
+        written.append(_save_fig(fig, out / f"{stem}_vs_leaves.png"))
+    written.append(pareto(out, rows))
     return written
+
+
+def pareto_lines(rows: list[dict]) -> dict:
+    """{line label: (cells, means)} of the Pareto plot: cells = [(leaves, gap, lo, hi)] (lo / hi NaN where the
+    row has no interval), means = [(mean leaves, mean gap)] per leaf budget over the seeds, by budget.
+
+    One line per (method, family), with the other setting axes in the label where they vary.
+    """
+    keys = ("env_id", "max_depth", "min_samples_leaf", "rounds")
+    varying = [k for k in keys if len({str(r[k]) for r in rows}) > 1]
+    lines: dict = {}
+    for r in rows:
+        label = f"{method_of(r)}, {family_of(r)}" + "".join(f", {k} {r[k]}" for k in varying)
+        lines.setdefault(label, []).append(r)
+    out = {}
+    for label, rs in sorted(lines.items()):
+        cells = [(leaf_count(r), _num(r["crash_gap_points"]), _num(r.get("crash_gap_lo")), _num(r.get("crash_gap_hi")))
+                 for r in rs]
+        by_budget: dict = {}
+        for r, c in zip(rs, cells):
+            by_budget.setdefault(int(r["max_leaves"]), []).append(c)
+        means = [(float(np.mean([c[0] for c in cs])), float(np.mean([c[1] for c in cs])))
+                 for _, cs in sorted(by_budget.items())]
+        out[label] = (cells, means)
+    return out
+
+
+def pareto(out: Path, rows: list[dict]) -> Path:
+    """``pareto.png``: leaves (log) against the crash gap, tree − policy (points); every cell a point with its
+    95 % interval, a line per (method, family) through the means over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.8, 4.4))
+    lines = pareto_lines(rows)
+    for i, (label, (cells, means)) in enumerate(lines.items()):
+        shift = 1.04 ** (i - (len(lines) - 1) / 2)  # side by side, so that lines on the same budgets stay legible
+        mx_, my = zip(*means)
+        line = ax.plot(np.array(mx_) * shift, my, marker="", label=label)[0]
+        x, y, lo, hi = (np.array(v, dtype=float) for v in zip(*cells))
+        err = np.vstack([y - lo, hi - y])
+        err[~np.isfinite(err)] = 0.0  # a cell without an interval is a bare point
+        ax.errorbar(x * shift, y, yerr=err, fmt="o", ms=3.5, color=line.get_color(), alpha=0.7, capsize=2, lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.axhline(1.0, color="k", ls="--", lw=0.8, label="goal +1 point")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("leaves (MLP: the leaf budget it was sized to)")
+    ax.set_ylabel("crash gap, tree − policy (points, 95 % CI)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save_fig(fig, out / "pareto.png")
 
 
 # ----------------------------------------------------------------------------- the run
@@ -766,23 +954,23 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
     if spec_path.exists():
         saved = json.loads(spec_path.read_text())["spec"]
         # a matrix saved before the collection field existed shared its collections
-        fixed = {"collection": "shared", **{k: v for k, v in saved.items() if k not in AXES}}
+        fixed = {"collection": "shared", **{k: v for k, v in saved.items() if k not in AXES + LEGACY_AXES}}
         if fixed != spec.fixed():
             diff = sorted(k for k in spec.fixed() if fixed.get(k) != spec.fixed()[k])
             raise ValueError(f"{out} holds a matrix whose fixed settings differ in {diff}; use another --name")
     prov = provenance(command)
     write_json(spec_path, {"spec": dataclasses.asdict(spec), "provenance": prov})
-    try:
-        # Rollouts split over processes only when big enough to pay for spawning them (seconds).
-        prepare(spec, out, log, workers=workers if backend == "local" and spec.n >= 64 else 1)
-    finally:
-        rollouts.shutdown_pool()
-    executor = _executor(backend, workers)
     csv_path = out / "cells.csv"
     rows = read_cells(csv_path)
     done = {r["cell"] for r in rows}
     todo = [c for c in spec.cells() if c["cell"] not in done]
     log(f"matrix {spec.name}: {len(spec.cells())} cells, {len(done)} done, {len(todo)} to compute")
+    try:
+        # Rollouts split over processes only when big enough to pay for spawning them (seconds).
+        prepare(spec, out, log, workers=workers if backend == "local" and spec.n >= 64 else 1, cells=todo)
+    finally:
+        rollouts.shutdown_pool()
+    executor = _executor(backend, workers)
     spec_d = dataclasses.asdict(spec)
 
     def record(row: dict) -> None:
@@ -852,10 +1040,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-samples-leaf", type=_list(int), default=None)
     p.add_argument("--rounds", type=_list(int), default=None, help="distillation rounds of the data used")
     p.add_argument("--seeds", type=_list(int), default=None)
-    p.add_argument("--rules", type=_list(str), default=None, help="failed (paper) and/or all (DAgger)")
+    p.add_argument("--methods", type=_list(str), default=None,
+                   help="data collection and fit: failed (paper, default), dagger, crash, prune, groups "
+                        "(bench/distill.py; their parameters via --set, e.g. beta0=0.5)")
+    p.add_argument("--families", type=_list(str), default=None, help="surrogates: lmt (default), cart, lgbm, mlp "
+                   "(bench/surrogates.py; prune and groups need lmt)")
     p.add_argument("--collection", choices=COLLECTIONS, default=None,
-                   help="shared: one collection per (env, seed, rule), by the collection tree (default); "
-                        "own: every tree setting collects with its own tree")
+                   help="shared: one collection per (env, seed, method), by the collection tree (default); "
+                        "own: every (method, family, tree setting) collects with its own surrogate")
     p.add_argument("--n", type=int, default=None, help="fixed starts per env (default 1000)")
     p.add_argument("--cut", type=int, default=None)
     p.add_argument("--batch", type=int, default=None)
@@ -885,16 +1077,12 @@ def main(argv: list[str] | None = None) -> int:
     d["name"] = args.name
     for field, val in (("policy", args.policy), ("envs", args.envs), ("max_leaves", args.leaves),
                        ("max_depth", args.depth), ("min_samples_leaf", args.min_samples_leaf),
-                       ("rounds", args.rounds), ("seeds", args.seeds), ("rules", args.rules), ("n", args.n),
-                       ("cut", args.cut), ("batch", args.batch), ("distill", args.distill),
+                       ("rounds", args.rounds), ("seeds", args.seeds), ("methods", args.methods),
+                       ("families", args.families), ("n", args.n), ("cut", args.cut), ("batch", args.batch), ("distill", args.distill),
                        ("collection", args.collection)):
         if val is not None:
             d[field] = val
-    names = {f.name for f in dataclasses.fields(MatrixSpec)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ValueError(f"unknown matrix spec fields {unknown}; allowed: {sorted(names)}")
-    spec = MatrixSpec(**d)
+    spec = MatrixSpec.from_dict(d)
     cmd = ["dockbench", "matrix", *(argv if argv is not None else sys.argv[1:])]
     from bench.controllers import ControllerError
 

@@ -108,8 +108,8 @@ def test_rounds_follow_the_paper_rule_and_resume_after_a_kill(policy, tmp_path, 
 
 
 def test_dagger_rule_and_caps(policy, tmp_path):
-    cfg = dl.DistillConfig(**{**TINY, "rounds": 1, "rule": "all", "max_new_per_round": 100, "max_samples": 250,
-                              "check_starts": 0, "state_stride": 2})
+    cfg = dl.DistillConfig(**{**TINY, "rounds": 1, "method": "dagger", "beta0": 0.0, "max_new_per_round": 100,
+                              "max_samples": 250, "check_starts": 0, "state_stride": 2})
     _, metrics = dl.distill(cfg, policy, tmp_path, log=None)
     m0, m1 = metrics
     assert m0["n_new"] == 100 and m0["collected"] > 100  # per-round cap
@@ -125,9 +125,9 @@ def test_dagger_rule_and_caps(policy, tmp_path):
 
 def test_config_is_validated_and_seed_streams_avoid_the_published_starts():
     cfg = dl.DistillConfig()
-    assert cfg.tree["max_leaves"] == 681 and cfg.rule == "failed"
-    c2 = cfg.override(["rounds=3", "tree.max_leaves=32", "rule=all", "env_kwargs={\"max_episode_steps\": 9}"])
-    assert (c2.rounds, c2.tree["max_leaves"], c2.rule, c2.env()["max_episode_steps"]) == (3, 32, "all", 9)
+    assert cfg.tree["max_leaves"] == 681 and cfg.method == "failed" and cfg.family == "lmt"
+    c2 = cfg.override(["rounds=3", "tree.max_leaves=32", "method=dagger", "env_kwargs={\"max_episode_steps\": 9}"])
+    assert (c2.rounds, c2.tree["max_leaves"], c2.method, c2.env()["max_episode_steps"]) == (3, 32, "dagger", 9)
     assert dl.DistillConfig.from_dict(c2.to_dict()) == c2
     published = range(starts_lib.EVAL_SEED, starts_lib.EVAL_SEED + starts_lib.N_STARTS)
     for seed in (0, 1, 3999):
@@ -135,7 +135,7 @@ def test_config_is_validated_and_seed_streams_avoid_the_published_starts():
         firsts = [c.stream(s) for s in ("rollout", "heldout", "check", "random")] + \
                  [c.stream("round", r) for r in range(101)]
         assert all(f > published[-1] for f in firsts) and len(set(firsts)) == len(firsts)
-    for bad, match in [({"rounds": -1}, "rounds"), ({"rule": "some"}, "rule"), ({"target": "kN"}, "target"),
+    for bad, match in [({"rounds": -1}, "rounds"), ({"method": "some"}, "method"), ({"target": "kN"}, "target"),
                        ({"tree": {"max_leafs": 3}}, "unknown tree"), ({"env_id": "X-v0"}, "env_id"),
                        ({"env_kwargs": {"max_episode_steps": 0}}, "max_episode_steps"),
                        ({"random_max_distance": 800.0}, "random_max_distance"),

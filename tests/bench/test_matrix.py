@@ -145,7 +145,7 @@ def test_ray_backend_without_ray_names_the_package(tmp_path):
 
 @pytest.mark.parametrize("bad, match", [
     ({"max_leaves": [0]}, "max_leaves"), ({"max_leaves": [4, 4]}, "duplicate"), ({"max_depth": [-1]}, "max_depth"),
-    ({"envs": ["Nope-v0"]}, "unknown env"), ({"rules": ["some"]}, "rules"), ({"n": 0}, "n must"),
+    ({"envs": ["Nope-v0"]}, "unknown env"), ({"methods": ["some"]}, "methods"), ({"n": 0}, "n must"),
     ({"rounds": []}, "non-empty"), ({"distill": ["n_random=-1"]}, "n_random"),
 ])
 def test_bad_specs_raise_value_errors(bad, match):
@@ -168,7 +168,7 @@ def test_summary_sorts_a_mixed_depth_axis(quick):
         for r in on_disk[:1]:
             mixed.append({**r, "max_depth": depth, "cell": f"{r['cell']}-{depth}"})
     md = mx.summary_md(spec, mixed, {"command": "x", "git_revision": "y", "date_utc": "z"})
-    assert [row[5] for row in _table(md, "## Cells")] == ["8", "12", "none"]
+    assert [row[6] for row in _table(md, "## Cells")] == ["8", "12", "none"]
 
 
 PROV = {"command": "x", "git_revision": "y", "date_utc": "z"}
@@ -223,7 +223,7 @@ def test_an_older_cells_csv_without_interval_columns_still_resumes(quick, tmp_pa
     assert computed == [] and len(rows) == 4  # all four resumed, none recomputed
     md = (out / "summary.md").read_text()
     cells = _table(md, "## Cells")
-    assert len(cells) == 4 and all(row[16] == "" and row[20] == "" for row in cells)  # blank interval cells
+    assert len(cells) == 4 and all(row[17] == "" and row[21] == "" for row in cells)  # blank interval cells
     assert sum(row[-3] == "n/a" for row in cells) == 3  # no stored outcomes: ties cannot be judged
     with pytest.raises(ValueError, match="no stored per-start outcomes"):
         mx.compare_cells(out, rows[0]["cell"], rows[1]["cell"])
@@ -264,7 +264,7 @@ def test_summary_aggregates_over_seeds_and_marks_ties_with_the_best(quick, tmp_p
                       offset={8: 5})
     rows += _synthetic(tmp_path, template, {32: [11]}, [0])
     md = mx.summary_md(spec, rows, PROV, tmp_path)
-    by_leaves = {int(r[3]): r[6:] for r in _table(md, "## Settings over seeds")}
+    by_leaves = {int(r[4]): r[7:] for r in _table(md, "## Settings over seeds")}
     assert set(by_leaves) == {4, 8, 16, 32} and by_leaves[8][0] == "3"
     from common import stats
 
@@ -275,7 +275,7 @@ def test_summary_aggregates_over_seeds_and_marks_ties_with_the_best(quick, tmp_p
     assert by_leaves[32][2] == "2.00 [n/a: 1 seed]"
     # 4 leaves: lowest mean gap = best; 8 and 32 (against seed 0 only) within noise; 16 worse
     assert [by_leaves[k][-1] for k in (4, 8, 16, 32)] == ["best", "tied", "worse", "tied"]
-    cells = {(int(r[4]), int(r[1])): r for r in _table(md, "## Cells")}
+    cells = {(int(r[5]), int(r[1])): r for r in _table(md, "## Cells")}
     assert cells[(8, 0)][-3] == "tied" and cells[(16, 1)][-3] == "worse" and cells[(4, 0)][-3] == "best"
     # without the matrix folder the ties cannot be judged
     assert "n/a" in mx.summary_md(spec, rows, PROV)
@@ -308,7 +308,7 @@ def test_a_consistent_small_difference_is_not_a_tie(tmp_path, quick):
     spec, root, _ = quick
     template = _rows(root / "quick" / "cells.csv")[0]
     rows = _synthetic(tmp_path, template, {4: [10, 10, 10], 8: [11, 12, 13]}, [0, 1, 2])
-    by_leaves = {int(r[3]): r[-1] for r in _table(mx.summary_md(spec, rows, PROV, tmp_path), "## Settings over seeds")}
+    by_leaves = {int(r[4]): r[-1] for r in _table(mx.summary_md(spec, rows, PROV, tmp_path), "## Settings over seeds")}
     assert by_leaves == {4: "best", 8: "worse"}
     with pytest.raises(ValueError, match="unknown cell"):  # not in a cells.csv here: refused by name
         mx.compare_cells(tmp_path, rows[0]["cell"], rows[3]["cell"])

@@ -34,18 +34,19 @@ from common.provenance import provenance
 GOALS = {"easy": (0.95, 0.02), "medium": (0.95, 0.02), "hard": (0.90, None), "held out": (0.80, None)}
 
 
-def _parse_policies(items: list[str]) -> list[tuple[str, str]]:
+def parse_named(items: list[str]) -> list[tuple[str, str]]:
+    """``NAME=SPEC`` items (or a bare SPEC, named after its file's stem) → (name, spec) pairs."""
     out = []
     for item in items:
         name, sep, spec = item.partition("=")
         if not sep:
             name, spec = Path(item).stem, item
         if not name.isidentifier():
-            raise ValueError(f"--policy NAME=SPEC: NAME must be a word (letters, digits, _), got {name!r}")
+            raise ValueError(f"NAME=SPEC: NAME must be a word (letters, digits, _), got {name!r}")
         out.append((name, spec))
     names = [n for n, _ in out]
     if len(set(names)) != len(names):
-        raise ValueError(f"--policy names must differ, got {names}")
+        raise ValueError(f"the names must differ, got {names}")
     return out
 
 
@@ -61,7 +62,8 @@ def variants(levels: list[str]) -> list[tuple[str, str]]:
     return out
 
 
-def _file_digest(spec: str) -> str | None:
+def file_digest(spec: str) -> str | None:
+    """The first 16 hex digits of a file's SHA-256 (None when the spec is not a file)."""
     p = Path(spec)
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else None
 
@@ -70,7 +72,7 @@ def _cell(out: Path, name: str, spec: str, env_id: str, n: int | None, batch: in
     """One controller on one variant's start set: cached, else run and written."""
     sset = starts_lib.load(env_id)
     starts = sset.starts if n is None else sset.starts[:n]
-    key = {"spec": spec, "spec_sha256": _file_digest(spec), "starts_sha256": sset.sha256, "n": len(starts)}
+    key = {"spec": spec, "spec_sha256": file_digest(spec), "starts_sha256": sset.sha256, "n": len(starts)}
     path = out / "cells" / f"{name}__{env_id}.json"
     if path.is_file():
         cached = json.loads(path.read_text())
@@ -142,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="directory for suite.md / suite.json and the cells")
     args = p.parse_args(argv)
     try:
-        policies = _parse_policies(args.policy)
+        policies = parse_named(args.policy)
         todo = variants([s for s in args.levels.split(",") if s])
         if args.n is not None and args.n < 1:
             raise ValueError(f"--n must be >= 1, got {args.n}")

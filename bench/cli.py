@@ -17,6 +17,7 @@ Subcommands:
 * ``compare-explainers``  LMT eq. 8 against Kernel SHAP, LIME, Integrated Gradients
                  (``bench/explainers.py``)
 * ``suite``      controllers on every variant's fixed starts, by level, with intervals (``bench/suite.py``)
+* ``shift``      surrogates beside their policy on every variant: fidelity, gaps, alarms (``bench/shift.py``)
 * ``rules``      a tree on one page: rules and leaf equations in physical units, reach (``bench/rules.py``)
 * ``export``     a tree as one self-contained C function or an ONNX model (``bench/export_tree.py``)
 * ``view``       an episode viewer: one self-contained HTML page from saved rollouts (``bench/viewer.py``)
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                        ("rules", "a tree on one page: rules and leaf equations in physical units, and its reach"),
                        ("export", "a tree as one C function or an ONNX model (dockbench export --help)"),
                        ("view", "an episode viewer page (HTML) from saved rollouts (dockbench view --help)"),
-                       ("suite", "controllers on every variant's fixed starts, by level (dockbench suite --help)")):
+                       ("suite", "controllers on every variant's fixed starts, by level (dockbench suite --help)"),
+                       ("shift", "surrogates beside their policy on every variant: fidelity, gaps, alarms by level")):
         sub.add_parser(name, help=text)
     p = sub.add_parser("bench-env", help="environment speed benchmark")
     p.add_argument("--quick", action="store_true")
@@ -153,7 +155,8 @@ _FORWARDED = {"train": _train, "finetune-tree": _finetune_tree, "bench-lmt": _be
               "matrix": _forward("bench.matrix"), "benchmark": _forward("bench.table1"),
               "figures": _forward("bench.figures"), "compare-explainers": _forward("bench.explainers"),
               "rules": _forward("bench.rules"), "export": _forward("bench.export_tree"),
-              "view": _forward("bench.viewer"), "suite": _forward("bench.suite")}
+              "view": _forward("bench.viewer"), "suite": _forward("bench.suite"),
+              "shift": _forward("bench.shift")}
 #: Old subcommand names, still accepted: "explain" is the LMT's eq. 8 (``lmt``), not a command.
 RENAMED = {"explain": "figures", "explainers": "compare-explainers"}
 

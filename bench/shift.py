@@ -25,7 +25,6 @@ resumes.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -35,7 +34,7 @@ from bench import rollouts
 from bench import scores as scores_lib
 from bench import starts as starts_lib
 from bench.monitor import DEFAULT_THRESHOLD
-from bench.suite import file_digest, parse_named, variants
+from bench.suite import cached_cell, file_digest, parse_named, variants
 from common.io import markdown_table, write_atomic, write_json
 from common.provenance import provenance
 
@@ -79,30 +78,27 @@ def alarm_stats(ro_tree, warn: int, threshold=None, ro_policy=None) -> dict:
 def _cell(out: Path, policy_spec: str, name: str, tree_spec: str, env_id: str, args) -> dict:
     sset = starts_lib.load(env_id)
     starts = sset.starts if args.n is None else sset.starts[: args.n]
+
+    def compute() -> dict:
+        from bench.controllers import tree_controller
+
+        policy, _ = rollouts.load_teacher(policy_spec, env_id)
+        tree = tree_controller(tree_spec, None, env_id)
+        ro_p, ro_t = rollouts.policy_and_tree(policy, tree, starts, env_id, batch=args.batch,
+                                              env_kwargs=sset.env_kwargs, workers=args.workers)
+        sc = scores_lib.score(ro_p, ro_t, cut=args.cut)
+        fid = sc["policy_trajectories"]
+        return {"env_id": env_id, "tree": name,
+                "max_mae_pct": fid["max_mae_pct"], "max_mae_pct_ci": fid.get("max_mae_pct_ci"),
+                "policy": sc["policy"], "tree_rates": sc["tree"],
+                "crash_gap_points": sc["crash_gap_points"], "crash_gap_ci_points": sc["crash_gap_ci_points"],
+                "dock_gap_points": sc["dock_gap_points"], "dock_gap_ci_points": sc["dock_gap_ci_points"],
+                "alarm": alarm_stats(ro_t, args.warn, ro_policy=ro_p)}
+
     key = {"policy": policy_spec, "policy_sha256": file_digest(policy_spec), "tree": tree_spec,
            "tree_sha256": file_digest(tree_spec), "starts_sha256": sset.sha256, "n": len(starts), "cut": args.cut,
            "warn": args.warn}
-    path = out / "cells" / f"{name}__{env_id}.json"
-    if path.is_file():
-        cached = json.loads(path.read_text())
-        if cached.get("key") == key:
-            return cached
-    from bench.controllers import tree_controller
-
-    policy, _ = rollouts.load_teacher(policy_spec, env_id)
-    tree = tree_controller(tree_spec, None, env_id)
-    ro_p, ro_t = rollouts.policy_and_tree(policy, tree, starts, env_id, batch=args.batch,
-                                          env_kwargs=sset.env_kwargs, workers=args.workers)
-    sc = scores_lib.score(ro_p, ro_t, cut=args.cut)
-    fid = sc["policy_trajectories"]
-    cell = {"key": key, "env_id": env_id, "tree": name,
-            "max_mae_pct": fid["max_mae_pct"], "max_mae_pct_ci": fid.get("max_mae_pct_ci"),
-            "policy": sc["policy"], "tree_rates": sc["tree"],
-            "crash_gap_points": sc["crash_gap_points"], "crash_gap_ci_points": sc["crash_gap_ci_points"],
-            "dock_gap_points": sc["dock_gap_points"], "dock_gap_ci_points": sc["dock_gap_ci_points"],
-            "alarm": alarm_stats(ro_t, args.warn, ro_policy=ro_p)}
-    write_json(path, cell)
-    return cell
+    return cached_cell(out / "cells" / f"{name}__{env_id}.json", key, compute)
 
 
 def _fmt(v, ci, fmt="{:.2f}", sign=False):

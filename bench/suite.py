@@ -68,23 +68,32 @@ def file_digest(spec: str) -> str | None:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else None
 
 
-def _cell(out: Path, name: str, spec: str, env_id: str, n: int | None, batch: int, workers: int) -> dict:
-    """One controller on one variant's start set: cached, else run and written."""
-    sset = starts_lib.load(env_id)
-    starts = sset.starts if n is None else sset.starts[:n]
-    key = {"spec": spec, "spec_sha256": file_digest(spec), "starts_sha256": sset.sha256, "n": len(starts)}
-    path = out / "cells" / f"{name}__{env_id}.json"
+def cached_cell(path: Path, key: dict, compute) -> dict:
+    """The cell stored at ``path`` if it was computed for ``key`` (same controllers, files and
+    starts), else ``compute()`` with ``key`` added, written atomically."""
     if path.is_file():
         cached = json.loads(path.read_text())
         if cached.get("key") == key:
             return cached
-    policy, info = rollouts.load_teacher(spec, env_id)
-    ro = rollouts.run(env_id, starts, policy, batch=batch, env_kwargs=sset.env_kwargs, drive_name="policy",
-                      workers=workers)
-    cell = {"key": key, "env_id": env_id, "policy": name, "rates": scores_lib.outcome_rates(ro),
-            "outcomes": ro.outcome_names().tolist(), "wall_s": ro.meta["wall_s"]}
+    cell = {"key": key, **compute()}
     write_json(path, cell)
     return cell
+
+
+def _cell(out: Path, name: str, spec: str, env_id: str, n: int | None, batch: int, workers: int) -> dict:
+    """One controller on one variant's start set."""
+    sset = starts_lib.load(env_id)
+    starts = sset.starts if n is None else sset.starts[:n]
+
+    def compute() -> dict:
+        policy, _ = rollouts.load_teacher(spec, env_id)
+        ro = rollouts.run(env_id, starts, policy, batch=batch, env_kwargs=sset.env_kwargs, drive_name="policy",
+                          workers=workers)
+        return {"env_id": env_id, "policy": name, "rates": scores_lib.outcome_rates(ro),
+                "outcomes": ro.outcome_names().tolist(), "wall_s": ro.meta["wall_s"]}
+
+    key = {"spec": spec, "spec_sha256": file_digest(spec), "starts_sha256": sset.sha256, "n": len(starts)}
+    return cached_cell(out / "cells" / f"{name}__{env_id}.json", key, compute)
 
 
 def verdict(rates: dict, level: str) -> str:

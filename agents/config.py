@@ -402,6 +402,13 @@ class CheckpointConfig:
     # is fresh and trained alone for critic_warmup_batches batches before the actor moves.
     init_policy: str = ""
     critic_warmup_batches: int = 0
+    # Leaf fine-tuning (agents.tree_actor): the actor is this tree file's piecewise-linear
+    # policy (lmt JSON, normalised actions), its splits fixed and its leaf models trained; the
+    # critic is fresh (critic_warmup_batches), frames count from 0, evaluations write trees.
+    init_tree: str = ""
+    # With init_tree: the policy file whose observation normaliser (the critic's inputs) the
+    # run takes instead of random-action rollouts; its actor is not used ("" = rollouts).
+    obs_norm_policy: str = ""
 
 
 @dataclass
@@ -495,6 +502,11 @@ class TrainConfig:
         need(c.checkpoint.every_frames >= 1, "checkpoint.every_frames", "integer >= 1")
         need(c.checkpoint.keep >= 1, "checkpoint.keep", "integer >= 1")
         need(c.checkpoint.critic_warmup_batches >= 0, "checkpoint.critic_warmup_batches", "integer >= 0")
+        tree = bool(c.checkpoint.init_tree)
+        need(not (tree and c.checkpoint.init_policy), "checkpoint.init_policy",
+             '"" with checkpoint.init_tree (the actor is the tree\'s; checkpoint.obs_norm_policy takes a normaliser)')
+        need(tree or not c.checkpoint.obs_norm_policy, "checkpoint.obs_norm_policy", '"" without checkpoint.init_tree')
+        need(not (tree and c.loss.state_std), "loss.state_std", "false with checkpoint.init_tree (one log std vector)")
         import envs
 
         need(c.env.env_id in envs.VARIANTS, "env.env_id", str(sorted(envs.VARIANTS)))

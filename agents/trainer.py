@@ -159,6 +159,8 @@ class Trainer:
         from .models import make_actor, make_critic
 
         cfg = self.cfg
+        if cfg.checkpoint.init_tree:  # never an MLP in the tree's place
+            raise ValueError("checkpoint.init_tree is set: a tree's actor trains in agents.tree_actor.TreeTrainer")
         self.actor = make_actor(cfg.loss.hidden, cfg.loss.init_log_std, symlog=cfg.env.obs_symlog,
                                 state_std=cfg.loss.state_std)
         self.head = self.actor.module[0].module

@@ -35,6 +35,9 @@ from . import task as task_lib
 from .episodes import DockingConfig, StepResult, check_actions, parse_start
 
 
+_OUTCOME_NAMES = np.array(task_lib.OUTCOME_NAMES, dtype=object)
+
+
 class AsvDockingVectorEnv(gym.vector.VectorEnv):
     """N AsvDocking vessels stepped together; API of ``gymnasium.vector.VectorEnv``.
 
@@ -88,6 +91,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         # unchanged, so the trajectories are the same for any thread count.
         self.threads = min(len(self.chunks), compute_threads() if threads is None else int(threads))
         self._pool, self._pool_pid = None, None
+        self._layout = None  # (row shape, dtype) of each StepResult field, from the first step
         self.sim = self.chunks[0].sim  # the first model: rendering, geometry
         self.single_observation_space, self.single_action_space = self.config.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -235,17 +239,13 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and pending.size:
             raise RuntimeError(f"vessels {pending.tolist()} ended their episodes; reset them with "
                                "reset(options={'reset_mask': mask}) before stepping (autoreset DISABLED)")
-        if len(self.chunks) == 1:
-            res = self.chunks[0].step(a)
-        else:  # concatenate copies: each chunk's reused arrays suffice
-            parts = self._step_chunks(a)
-            res = StepResult(*(np.concatenate(field) for field in zip(*parts)))
+        res = self.chunks[0].step(a) if len(self.chunks) == 1 else self._step_chunks(a)
         obs, reward, terminated, truncated = res.obs, res.reward, res.terminated, res.truncated
         outcome = res.outcome
         info = {f"reward_{k}": res.terms[:, j] for j, k in enumerate(task_lib.REWARD_TERMS)}
         info.update(left_area=res.left_area, berth_distance=res.berth_distance, command=res.command,
                     thrusters=res.thrusters, pose=res.pose, steps=res.steps)
-        info["outcome"] = np.array([task_lib.OUTCOME_NAMES[c] for c in outcome], dtype=object)
+        info["outcome"] = _OUTCOME_NAMES[outcome]  # a new object array of the names
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and pending.size:
             # Those vessels were done at the previous step: this step only resets them.
             self._reset_hulls(pending, obs)
@@ -267,26 +267,41 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                 info.setdefault("_" + key, np.ones(n, dtype=bool))
         return obs.astype(np.float32), reward, terminated, truncated, info
 
-    def _step_chunks(self, a: np.ndarray) -> list[StepResult]:
+    def _step_chunks(self, a: np.ndarray) -> StepResult:
+        """Step every model; the result's arrays are new, each chunk's rows copied into them by
+        the thread that stepped it (the copies run in parallel too, not after the join)."""
+        if self._layout is None:  # the first step: learn each field's row shape and dtype
+            parts = [ep.step_views(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
+            self._layout = [(f.shape[1:], f.dtype) for f in parts[0]]
+            return StepResult(*(np.concatenate(field) for field in zip(*parts)))
+        n = self.num_envs
+        res = StepResult(*(np.empty((n, *shape), dtype) for shape, dtype in self._layout))
+
+        def step(k: int) -> None:
+            sl = self.slices[k]
+            for dst, src in zip(res, self.chunks[k].step_views(a[sl])):
+                dst[sl] = src
+
         if self.threads == 1:
-            return [ep.step_views(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
+            for k in range(len(self.chunks)):
+                step(k)
+            return res
         # A forked child inherits the pool object but not its threads: it needs its own.
         if self._pool is None or self._pool_pid != os.getpid():
             self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="asv-docking")
             self._pool_pid = os.getpid()
         # Thread i steps models i, i + threads, ...; the calling thread takes share 0 rather than
         # wait: threads - 1 hand-offs a step instead of one per model.
-        out: list = [None] * len(self.chunks)
 
         def share(first: int) -> None:
             for k in range(first, len(self.chunks), self.threads):
-                out[k] = self.chunks[k].step_views(a[self.slices[k]])
+                step(k)
 
         futures = [self._pool.submit(share, i) for i in range(1, self.threads)]
         share(0)
         for f in futures:
             f.result()
-        return out
+        return res
 
     def render(self):
         if self.render_mode != "rgb_array":

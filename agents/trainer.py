@@ -334,15 +334,24 @@ class Trainer:
                 "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
 
     def export_policy(self, path: Path, evaluation: dict | None) -> None:
+        """The policy file, with the critic: V of the training reward (the training env's, with
+        its task, dwell docking and shaping), discounted by ``loss.gamma``."""
         from common.provenance import git_revision
 
+        from .critic import critic_mlp, reward_spec
         from .policy import save_policy
 
+        cfg = self.cfg
         vec_cfg = dataclasses.asdict(self.base_env.vec.config)
-        save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=self.cfg.env.env_id,
+        spec = reward_spec(self.base_env.vec, cfg.env.shaping if cfg.env.shaping.active else None,
+                           dwell_steps=cfg.env.train_dwell_steps)
+        critic_info = {"source": "training", "gamma": float(cfg.loss.gamma), "lmbda": float(cfg.loss.lmbda),
+                       "reward": spec}
+        save_policy(path, self.head.mlp, self.obs_norm.loc, self.obs_norm.scale, env_id=cfg.env.env_id,
                     env_config=vec_cfg, train_config=self.saved_config(), frames=self.frames,
                     git_revision=git_revision(), evaluation=evaluation, command=self.command,
-                    symlog=self.cfg.env.obs_symlog, action_map=self.cfg.env.action_map)
+                    symlog=cfg.env.obs_symlog, action_map=cfg.env.action_map,
+                    critic=critic_mlp(self.critic), critic_info=critic_info)
 
     def evaluate(self) -> dict:
         res = self.evaluator.run(self.numpy_policy())

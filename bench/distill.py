@@ -24,6 +24,17 @@ far. What is added, and how it is fitted, is the ``method``:
   the data, then prunes it to ``tree.max_leaves`` (``lmt.prune``).
 * ``"groups"``: the paper's collection, the tree split on ordered feature groups
   (``feature_groups``: position first, then obstacle, then velocity; Gjærum et al., JMSE 2021).
+* ``"viper"``: the paper's collection, each state weighted by how much the surrogate's action
+  costs there by the teacher's critic (VIPER, Bastani et al. 2018): the one-step advantage
+  A(s_t) = r_t + γ V(s_{t+1}) − V(s_t) along the surrogate-driven episode (V = 0 after a
+  terminal step: docked, crashed, left the area; V of the last observation after the step
+  limit), and w = 1 + ``viper_scale`` · max(0, −A) / mean(max(0, −A)) over the round's new
+  states (``viper_weights``): the round's mean weight is 1 + ``viper_scale`` whatever the
+  scale of the critic's returns. Round 0 weighs 1. V, γ and r are the critic's: the policy
+  file must carry one (``agents.critic``), and r is the rollouts' env reward plus the shaping
+  the critic was fitted with (``agents.critic.TrainingReward``); a critic of another env
+  reward (task, berth, dwell docking: a training critic of a recipe with its own task
+  weights) is refused.
 
 The surrogate's ``family`` (``bench.surrogates``): ``"lmt"`` (the paper's linear model tree,
 default), ``"cart"``, ``"lgbm"``, ``"mlp"``; ``tree`` sets its size (``max_leaves``,
@@ -65,16 +76,17 @@ and depth range, fidelity on held-out policy states (``heldout_starts`` policy e
 steps < 800, per output MAE/std in kN/deg and % of range, ``bench.scores.fidelity``),
 the tree's docked/crashed/timeout rates on a fixed check batch (``check_starts``) beside
 the policy's on it, and the outcomes of the round's collection episodes; for
-``"dagger"`` also β_r and which episodes the policy drove, for ``"crash"`` the weights'
-sum and maximum, for ``"prune"`` the big tree's leaves, for other families than
-``"lmt"`` the family and its parameter count.
+``"dagger"`` also β_r and which episodes the policy drove, for ``"crash"`` and ``"viper"`` the
+weights' sum and maximum (``"viper"``: the advantages' too), for ``"prune"`` the big tree's
+leaves, for other families than ``"lmt"`` the family and its parameter count.
 
 Run directory (each file written atomically; a round counts once ``metrics.json`` lists
 it, so a killed run resumes at the first unlisted round and recomputes only that one):
 ``config.json``, ``data_<r>.npz`` (X (n, 9) float32 observations, A (n, 5) float32
 policy actions, source (n,) int8: 0 random, 1 policy rollout, 2 surrogate or β-mixture
-episode; W (n,) float64 sample weights, method ``"crash"`` only), ``tree_<r>.json`` (lmt
-JSON; other families ``model_<r>.<family>``, ``bench.surrogates.save``), ``heldout.npz`` +
+episode; W (n,) float64 sample weights, methods ``"crash"`` and ``"viper"`` only),
+``tree_<r>.json`` (lmt JSON; other families ``model_<r>.<family>``,
+``bench.surrogates.save``), ``heldout.npz`` +
 ``check_policy.json`` (cached), ``metrics.json``. A config's ``rule`` field, where given,
 names the method: ``"failed"``, or ``"all"`` = ``"dagger"`` with ``beta0`` = 0.
 
@@ -103,7 +115,7 @@ SOURCES = ("random", "policy_rollout", "tree_episode")
 SEED_BASE = 5_000_000
 STREAMS = {"rollout": 0, "heldout": 100_000, "check": 200_000, "random": 300_000, "round": 400_000}
 ROUND_STRIDE = 10_000
-METHODS = ("failed", "dagger", "crash", "prune", "groups")
+METHODS = ("failed", "dagger", "crash", "prune", "groups", "viper")
 LMT_ONLY = ("prune", "groups")  # they change how a linear model tree grows: no other family has it
 RULES = {"failed": {"method": "failed"}, "all": {"method": "dagger", "beta0": 0.0}}  # ``rule`` → method
 MIXTURE_SEED = 17  # rng key of the β-mixture draws: default_rng([seed, 17, round, start])
@@ -168,6 +180,8 @@ class DistillConfig:
     crash_horizon: int = 40  # control steps (10 s at 0.25 s a step), [1, 100 000]
     near_weight: float = 1.0  # [0, 1000]
     near_length: float = 10.0  # m, (0, 1000]; the task's proximity length ℓ_o
+    # "viper": w = 1 + viper_scale · max(0, -A) / mean(max(0, -A)) over the round, A the critic's advantage
+    viper_scale: float = 4.0  # [0, 1000]
     # "prune": the leaves of the tree grown before pruning, >= tree.max_leaves
     prune_from_leaves: int = 681
     # "groups": [[feature names (envs.episodes.OBS_NAMES)], until_depth] in split order (lmt feature_groups)
@@ -201,7 +215,7 @@ class DistillConfig:
                              f"'lmt', got family {self.family!r} (methods for any family: "
                              f"{[m for m in METHODS if m not in LMT_ONLY]})")
         reals = {"beta0": (0.0, 1.0), "beta_decay": (0.0, 1.0), "crash_weight": (0.0, 1000.0),
-                 "near_weight": (0.0, 1000.0)}
+                 "near_weight": (0.0, 1000.0), "viper_scale": (0.0, 1000.0)}
         for name, (lo, hi) in reals.items():
             v = getattr(self, name)
             if not _is_real(v) or not lo <= v <= hi:
@@ -476,6 +490,78 @@ def crash_weights(obs: np.ndarray, steps_to_crash: np.ndarray, *, crash_weight: 
     return 1.0 + crash_weight * before + near_weight * np.exp(-d_o / near_length)
 
 
+def viper_weights(advantage: np.ndarray, viper_scale: float) -> np.ndarray:
+    """(n,) float64 sample weights of method "viper": 1 + viper_scale · max(0, −A) / mean(max(0, −A)),
+    all 1 where no A is negative."""
+    cost = np.maximum(0.0, -np.asarray(advantage, dtype=np.float64))
+    mean = float(cost.mean()) if len(cost) else 0.0
+    return np.ones(len(cost)) if mean <= 0.0 else 1.0 + viper_scale * cost / mean
+
+
+def one_step_advantage(ro: rollouts.Rollouts, value, reward: np.ndarray, gamma: float,
+                       max_episode_steps: int) -> np.ndarray:
+    """A(s_t) = r_t + γ V(s_{t+1}) − V(s_t) on every row of ``ro`` (float64 (S,)).
+
+    ``value``: raw observations (n, 9) → V (n,); ``reward`` (S,): the reward V is of. After an
+    episode's last step V is 0 where it ended the episode (docked, crashed, or a timeout before
+    ``max_episode_steps``: the vessel left the area) and V(final observation) where the step
+    limit cut it.
+    """
+    v = np.asarray(value(ro.obs), dtype=np.float64)
+    v_next = np.empty_like(v)
+    v_next[:-1] = v[1:]
+    from envs.task import TIMEOUT
+
+    cut = (ro.outcome == TIMEOUT) & (ro.steps >= max_episode_steps)
+    after = np.zeros(ro.n_episodes)
+    if cut.any():
+        after[cut] = value(ro.final_obs[cut])
+    v_next[ro.offsets[1:] - 1] = after
+    return np.asarray(reward, dtype=np.float64) + gamma * v_next - v
+
+
+@dataclasses.dataclass
+class ViperCritic:
+    """What method "viper" weighs states with: the teacher's critic ``value``, the reward it is of, γ."""
+
+    value: object
+    reward: object  # agents.critic.TrainingReward
+    gamma: float
+    max_episode_steps: int
+
+    def advantage(self, ro: rollouts.Rollouts) -> np.ndarray:
+        from agents.critic import next_observations
+
+        r = self.reward(ro.reward, ro.obs, next_observations(ro.obs, ro.offsets, ro.final_obs))
+        return one_step_advantage(ro, self.value, r, self.gamma, self.max_episode_steps)
+
+
+def viper_critic(cfg: DistillConfig, teacher) -> ViperCritic:
+    """The teacher's critic for method "viper"; ValueError where the teacher has none, or where it
+    estimates returns of another reward than the distillation env's."""
+    fix = "python -m agents.critic POLICY.pt --out POLICY_WITH_CRITIC.pt"
+    critic = getattr(teacher, "critic", None)
+    if critic is None:
+        raise ValueError(f"method 'viper' weighs states by the teacher's critic, and the teacher carries none "
+                         f"(a policy file without a critic, or another controller): fit one with `{fix}` "
+                         f"and distil from that file")
+    import envs
+    from agents.critic import TrainingReward, reward_mismatch, reward_spec
+    from gymnasium.vector import AutoresetMode
+
+    vec = envs.make_vec(1, cfg.env_id, autoreset_mode=AutoresetMode.DISABLED, **cfg.env_kwargs)
+    try:
+        want, max_steps = reward_spec(vec), int(vec.vessel_config(0).max_episode_steps)
+    finally:
+        vec.close()
+    diff = reward_mismatch(critic.info["reward"], want)
+    if diff:
+        raise ValueError(f"method 'viper': the teacher's critic ({critic.info.get('source', '?')}) estimates returns "
+                         f"of another env reward than {cfg.env_id}'s: {'; '.join(diff)}; fit one on this env with "
+                         f"`{fix}`")
+    return ViperCritic(critic, TrainingReward(critic.info["reward"]), float(critic.info["gamma"]), max_steps)
+
+
 def _steps_to_crash(ro: rollouts.Rollouts, rows: np.ndarray) -> np.ndarray:
     """Steps from each row to its episode's crash (inf where the episode did not crash)."""
     ep = ro.episode_of_row[rows]
@@ -511,6 +597,8 @@ class Distiller:
                  teacher_info: dict | None = None, log=print, workers: int = 1, reuse: str | Path | None = None):
         from common.io import write_json
 
+        # before any file: a teacher that cannot weigh states for "viper" is refused here
+        self.viper = viper_critic(cfg, teacher) if cfg.method == "viper" else None
         self.workers = int(workers)  # processes for rollouts (bench.rollouts.run); results do not depend on it
         self.cfg, self.teacher, self.out = cfg, teacher, Path(out_dir)
         self.log = log or (lambda *a, **k: None)
@@ -589,7 +677,8 @@ class Distiller:
         return tuple(np.concatenate(c) for c in zip(*parts))
 
     def load_weights(self, upto: int) -> np.ndarray | None:
-        """The sample weights of rounds 0 … ``upto`` (method "crash"), or None where no round has any."""
+        """The sample weights of rounds 0 … ``upto`` (methods "crash", "viper"; 1 in a round without
+        any), or None where no round has any."""
         parts, any_w = [], False
         for r in range(upto + 1):
             with np.load(self.out / f"data_{r:03d}.npz") as z:
@@ -666,7 +755,7 @@ class Distiller:
     def collect(self, r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
         """Round r's new states (X, A, source) and what happened while collecting them.
 
-        The sample weights of method "crash" come with the info, as ``info["_weights"]``.
+        The sample weights of methods "crash" and "viper" come with the info, as ``info["_weights"]``.
         """
         cfg = self.cfg
         if r == 0 and self.reuse is not None:
@@ -692,6 +781,12 @@ class Distiller:
         else:
             X, A, S, T = self._collect_round(r, info)
         W = self._weights(X, T)
+        advantage = info.pop("_advantage", None)
+        if advantage is not None:
+            W = viper_weights(advantage, cfg.viper_scale)
+            info["advantage"] = {"gamma": self.viper.gamma, "negative_fraction": float(np.mean(advantage < 0)),
+                                 "mean": float(advantage.mean()), "min": float(advantage.min()),
+                                 "mean_cost": float(np.maximum(0.0, -advantage).mean())} if len(advantage) else {}
         info["collected"] = int(len(X))
         keep = _subsample(len(X), cfg.max_new_per_round, rng)
         info["collect_s"] = time.perf_counter() - t0
@@ -706,14 +801,16 @@ class Distiller:
         starts = draw_starts(cfg, "round", cfg.starts_per_round, r)
         by_policy = policy_driven(cfg, r, len(starts))
         by_tree = np.flatnonzero(~by_policy)
-        parts = []  # (global episode of each row, X, A, steps to crash)
+        parts = []  # (global episode of each row, X, A, steps to crash, advantage ("viper"; else 0))
         if len(by_tree):
             ro = rollouts.run(cfg.env_id, starts[by_tree], tree, self.teacher, batch=cfg.batch, drive_name="tree",
                               beside_name="policy", env_kwargs=cfg.env(), workers=self.workers)
             names = ro.outcome_names()
             chosen = np.arange(ro.n_episodes) if cfg.method == "dagger" else np.flatnonzero(names != "docked")
             rows = _rows_of(ro, chosen, cfg.state_stride)
-            parts.append((by_tree[ro.episode_of_row[rows]], ro.obs[rows], ro.beside[rows], _steps_to_crash(ro, rows)))
+            adv = self.viper.advantage(ro)[rows] if self.viper is not None else np.zeros(len(rows))
+            parts.append((by_tree[ro.episode_of_row[rows]], ro.obs[rows], ro.beside[rows], _steps_to_crash(ro, rows),
+                          adv))
             info["collect_outcomes"] = scores_lib.outcome_rates(ro)
             info["collect_episodes"] = {"outcome": names.tolist(), "steps": ro.steps.tolist()}
             info["collect_episodes_used"] = int(len(chosen))
@@ -727,13 +824,15 @@ class Distiller:
                                 env_kwargs=cfg.env(), workers=self.workers)
             rows = _rows_of(ro_p, np.arange(ro_p.n_episodes), cfg.state_stride)
             parts.append((idx[ro_p.episode_of_row[rows]], ro_p.obs[rows], ro_p.actions[rows],
-                          _steps_to_crash(ro_p, rows)))
+                          _steps_to_crash(ro_p, rows), np.zeros(len(rows))))  # the teacher's own action: A = 0
             info["collect_policy_outcomes"] = scores_lib.outcome_rates(ro_p)
             info["collect_episodes_used"] = info.get("collect_episodes_used", 0) + int(ro_p.n_episodes)
-        ep, X, A, T = (np.concatenate(c) for c in zip(*parts))
+        ep, X, A, T, D = (np.concatenate(c) for c in zip(*parts))
         if len(parts) > 1:  # rows in start order, each episode's in time order, as one run would give them
             order = np.argsort(ep, kind="stable")
-            X, A, T = X[order], A[order], T[order]
+            X, A, T, D = X[order], A[order], T[order], D[order]
+        if self.viper is not None:
+            info["_advantage"] = D
         return X, A, np.full(len(X), 2, dtype=np.int8), T
 
     def fit(self, r: int):

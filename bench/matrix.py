@@ -73,7 +73,7 @@ with the project installed on every node).
 
 CLI (``dockbench matrix``): ``--name N --policy P|scripted|SPEC --leaves 32,64 --depth
 none,8 --min-samples-leaf 20,50 --rounds 0,2 --seeds 0,1 [--envs ID,...] [--methods
-failed,dagger,crash,prune,groups] [--families lmt,cart,lgbm,mlp] [--n 1000] [--cut 800]
+failed,dagger,crash,prune,groups,viper] [--families lmt,cart,lgbm,mlp] [--n 1000] [--cut 800]
 [--set key=value ...]`` (``--set`` keys are ``DistillConfig`` fields other than method and
 family, e.g. the methods' parameters ``beta0=0.5``, ``tree.<arg>`` for the collection tree;
 ``env_kwargs`` also apply to the evaluation env). Seeds default to 0, 1, 2: three
@@ -948,7 +948,11 @@ def run_matrix(spec: MatrixSpec, *, root: Path | None = None, workers: int = 2, 
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     log = log or (lambda *a, **k: None)
     for env_id in spec.envs:  # the teacher first: one that cannot be scored leaves no matrix folder
-        teacher(spec.policy, env_id)
+        t, _ = teacher(spec.policy, env_id)
+        if "viper" in spec.methods:  # the critic that viper weighs by, checked before anything is written
+            from bench.distill import viper_critic
+
+            viper_critic(spec.distill_config(env_id, spec.seeds[0], "viper"), t)
     out = spec.out_dir(root)
     spec_path = out / "spec.json"
     if spec_path.exists():
@@ -1041,7 +1045,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=_list(int), default=None, help="distillation rounds of the data used")
     p.add_argument("--seeds", type=_list(int), default=None)
     p.add_argument("--methods", type=_list(str), default=None,
-                   help="data collection and fit: failed (paper, default), dagger, crash, prune, groups "
+                   help="data collection and fit: failed (paper, default), dagger, crash, prune, groups, viper "
                         "(bench/distill.py; their parameters via --set, e.g. beta0=0.5)")
     p.add_argument("--families", type=_list(str), default=None, help="surrogates: lmt (default), cart, lgbm, mlp "
                    "(bench/surrogates.py; prune and groups need lmt)")

@@ -187,11 +187,12 @@ def test_common_imports_nothing_heavy_and_set_threads_imports_nothing(repo):
 
 
 # ---------------------------------------------------------------- the import rule
-# Imports point one way: envs <- agents <- bench; lmt standalone; common at the bottom.
+# Imports point one way: envs <- agents <- bench; lmt standalone (it imports none of them, and
+# agents' tree actor and bench use it as a library); common at the bottom.
 PROJECT = {"common", "envs", "models", "agents", "lmt", "bench"}
 FORBIDDEN = {
     "envs": {"agents", "bench", "lmt"},
-    "agents": {"bench", "lmt"},
+    "agents": {"bench"},
     "lmt": {"envs", "agents", "bench", "common"},
     "common": PROJECT - {"common"},
 }

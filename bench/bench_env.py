@@ -25,6 +25,7 @@ from common.threads import pin_env
 
 GOAL_SINGLE = 15_000  # env steps/s
 GOAL_BATCHED = 30_000  # vessel-steps/s
+GOAL_VARIANT = 0.8  # single-env steps/s of a hard variant, as a share of calm water's
 
 
 def _rate(fn, min_seconds: float, clock=time.process_time) -> float:
@@ -241,6 +242,14 @@ def bench_half_cheetah(seconds: float, seed: int) -> float | None:
     return _env_rate(env, seconds, seed)
 
 
+def bench_variant(env_id: str, seconds: float, seed: int) -> float:
+    """Single-env steps/s of a registered variant (its weather, sensors and faults included)."""
+    import envs
+    from envs.docking import AsvDockingEnv
+
+    return _env_rate(AsvDockingEnv(**envs.VARIANTS[env_id]), seconds, seed)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short timings and small batches (for tests)")
@@ -266,6 +275,13 @@ def main(argv: list[str] | None = None) -> int:
     single = bench_single(seconds, args.seed)
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
                  f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}"])
+    # Weather draws, gusts, navigation noise and delay must cost little against calm water.
+    for env_id in ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0"):
+        rate = bench_variant(env_id, seconds, args.seed)
+        rows.append([f"{env_id} single env (hard: gusts{', noise and delay' if 'Vagen' in env_id else ''}), "
+                     f"env steps/s", f"{rate:,.0f}",
+                     f"{rate / single:.2f}× calm (goal ≥ {GOAL_VARIANT}×: "
+                     f"{'PASS' if rate >= GOAL_VARIANT * single else 'FAIL'})"])
     if compiled is not None:
         reference = bench_single(seconds, args.seed, compiled=False)
         rows.append(["AsvDocking-v0 single env, Python reference path, env steps/s", f"{reference:,.0f}",

@@ -463,6 +463,23 @@ class HullHydrodynamics:
         for data, adr in getattr(self, "_plugin_states", ()):
             self._write_plugin_state(data, adr)
 
+    def set_wind_speeds(self, speed: np.ndarray) -> None:
+        """Every hull's wind speed (n,), m/s ≥ 0, directions kept: what ``set_disturbance(
+        wind_speed=speed)`` does for all hulls, with the same products, without its general
+        bookkeeping (the gusts change the wind of every hull at every control step)."""
+        speed = np.asarray(speed, dtype=np.float64)
+        # min ≥ 0 fails for NaN too; max < inf catches infinity: two reductions, no temporaries
+        if speed.shape != (self.n,) or not (speed.min() >= 0.0 and speed.max() < math.inf):
+            raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
+        table = self._speed_dir["wind"]
+        table[:, 0] = speed
+        np.multiply(table[:, 0:1], self._unit["wind"], out=self._wind)  # in place: compiled callers hold it
+        np.greater(table[:, 0], 0.0, out=self._wind_on)
+        if self._scalar or not hasattr(self, "callback"):
+            self._build_scalar()
+        for data, adr in getattr(self, "_plugin_states", ()):
+            self._write_plugin_state(data, adr)
+
     def drive_plugin(self, data: mujoco.MjData) -> "HullHydrodynamics":
         """Keep ``data``'s ``dockbench.hydrodynamics`` plugin state (the hulls' instances, ``envs.plugin``)
         equal to this applier's weather: written now and on every ``set_disturbance``."""
@@ -475,8 +492,10 @@ class HullHydrodynamics:
 
     def _write_plugin_state(self, data: mujoco.MjData, adr: np.ndarray) -> None:
         # the same numbers the compiled kernel reads; zero wind is "no wind"
-        block = np.concatenate([self._cur, np.where(self._wind_on[:, None], self._wind, 0.0)], axis=1)
-        data.plugin_state[adr[:, None] + np.arange(4)] = block
+        state = data.plugin_state
+        for h, a in enumerate(adr.tolist()):
+            state[a:a + 2] = self._cur[h]
+            state[a + 2:a + 4] = self._wind[h] if self._wind_on[h] else 0.0
 
     def reset(self, hulls=None) -> None:
         """Nothing to forget: the callback has no memory (exact acceleration solve). Kept for the env API."""

@@ -181,4 +181,4 @@ class EpisodeWeather:
     def before_step(self, steps: np.ndarray) -> None:
         """Set every hull's gusting wind for the control step that follows ``steps`` steps."""
         if self.gusts:
-            self.sim.hydro.set_disturbance(wind_speed=self.wind_speed(steps), hulls=self._hulls)
+            self.sim.hydro.set_wind_speeds(self.wind_speed(steps))

@@ -148,3 +148,23 @@ def test_ranges_from_json_lists_are_the_same_config():
     b = DockingConfig.from_kwargs(**{k: list(v) if isinstance(v, tuple) else v
                                      for k, v in envs.VARIANTS["AsvDockingWeather-v0"].items()})
     assert a == b and isinstance(b.wind_speed_range, tuple)
+
+
+@pytest.mark.parametrize("physics", ["kernel", "plugin"])
+def test_the_gusts_fast_path_sets_what_set_disturbance_sets(physics):
+    from envs import plugin
+    from envs.simulation import HarbourSimulation
+
+    if physics == "plugin" and not plugin.AVAILABLE:
+        pytest.skip("the engine plugin is not built")
+    sims = [HarbourSimulation(3, physics=physics, wind_speed=8.0, wind_direction=0.3) for _ in range(2)]
+    speed = np.array([0.0, 5.25, 17.125])
+    sims[0].hydro.set_disturbance(wind_speed=speed)
+    sims[1].hydro.set_wind_speeds(speed)
+    a, b = (s.hydro for s in sims)
+    assert np.array_equal(a._wind, b._wind) and np.array_equal(a._wind_on, b._wind_on)
+    assert np.array_equal(sims[0].data.plugin_state, sims[1].data.plugin_state)
+    assert not b._wind_on[0] and b._wind[2, 0] == 17.125 * math.cos(0.3)
+    for bad in (np.array([1.0, -0.5, 2.0]), np.array([1.0, np.nan, 2.0]), np.array([np.inf, 1.0, 1.0]), speed[:2]):
+        with pytest.raises(ValueError, match="3 finite values >= 0 m/s"):
+            b.set_wind_speeds(bad)

@@ -26,6 +26,7 @@ from common.threads import pin_env
 GOAL_SINGLE = 15_000  # env steps/s
 GOAL_BATCHED = 30_000  # vessel-steps/s
 GOAL_VARIANT = 0.8  # single-env steps/s of a hard variant, as a share of calm water's
+REPEATS = 5  # interleaved repeats of the plugin's speed-up measurements
 
 
 def _rate(fn, min_seconds: float, clock=time.process_time) -> float:
@@ -312,20 +313,35 @@ def main(argv: list[str] | None = None) -> int:
         from envs.batched import AsvDockingVectorEnv
 
         n_env = sizes[-1]
-        kernel = batched[n_env]  # the compiled kernel, 32 hulls per model, 1 thread
         hpm = inspect.signature(AsvDockingVectorEnv).parameters["hulls_per_model"].default
-        one = bench_batched(n_env, seconds, args.seed, physics="plugin", threads=1)
+        # The speed-ups below are ratios to the compiled-kernel path (32 hulls per model, 1 thread)
+        # measured beside them: every configuration REPEATS times, interleaved, and the median of
+        # each. Single runs of 2 s on a shared 2-vCPU machine vary by up to 1.6x on 2 threads.
+        configs = {"kernel": dict(hulls_per_model=32, physics="kernel", threads=1),
+                   "plugin 32": dict(hulls_per_model=32, physics="plugin", threads=1),
+                   "plugin 1": dict(hulls_per_model=hpm, physics="plugin", threads=1),
+                   "plugin 2": dict(hulls_per_model=hpm, physics="plugin", threads=2)}
+        runs = {k: [] for k in configs}
+        for _ in range(1 if args.quick else REPEATS):
+            for k, kw in configs.items():
+                runs[k].append(bench_batched(n_env, seconds, args.seed, **kw))
+        med = {k: float(np.median(v)) for k, v in runs.items()}
+        kernel = med["kernel"]
+        spread = lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"  # noqa: E731
+        rows.append([f"batched env, {n_env} vessels, compiled kernel, 32 hulls per model, 1 thread (the baseline "
+                     f"of the next rows), vessel-steps/s", f"{kernel:,.0f}", spread("kernel")])
+        one = med["plugin 32"]
         rows.append([f"batched env, {n_env} vessels, engine plugin, 1 thread, vessel-steps/s", f"{one:,.0f}",
-                     f"32 hulls per model: {one / kernel:.2f}× the compiled-kernel path above (goal ≥ 1×: "
-                     f"{'PASS' if one >= kernel else 'FAIL'})"])
+                     f"32 hulls per model: {one / kernel:.2f}× the compiled-kernel path (goal ≥ 1×: "
+                     f"{'PASS' if one >= kernel else 'FAIL'}); {spread('plugin 32')}"])
         for threads in (1, 2):
-            rate = bench_batched(n_env, seconds, args.seed, hulls_per_model=hpm, physics="plugin", threads=threads)
+            rate = med[f"plugin {threads}"]
             goal = (f" (goal ≥ 1.7×: {'PASS' if rate >= 1.7 * kernel else 'FAIL'}); the same trajectories "
                     "(tests/envs/test_plugin.py)") if threads == 2 else ""
             rows.append([f"batched env, {n_env} vessels, engine plugin, {threads} thread(s), the env's default "
                          f"{hpm} hulls per model, vessel-steps/s", f"{rate:,.0f}",
                          f"{'wall clock; ' if threads > 1 else ''}{rate / kernel:.2f}× the compiled-kernel path "
-                         f"(32 per model, 1 thread){goal}"])
+                         f"(32 per model, 1 thread){goal}; {spread(f'plugin {threads}')}"])
     cheetah = bench_half_cheetah(seconds, args.seed)
     if cheetah is not None:
         rows.append(["HalfCheetah-v5 (gymnasium), env steps/s", f"{cheetah:,.0f}",

@@ -71,18 +71,15 @@ class LeanCollector:
         loc, scale = self.norm.loc, self.norm.scale
         return (obs * torch.ones_like(scale) - loc) / scale + torch.zeros_like(loc)
 
-    def _potential(self, raw: torch.Tensor) -> torch.Tensor:
-        return self.shaping.potential(raw)
-
     def _start(self, raw: torch.Tensor, mask: torch.Tensor | None = None) -> None:
         """Root state after a (partial) reset: the reset vessels' rows from ``raw``. The
         transforms' reset values are computed on the whole batch and then masked, as TorchRL
         does (a row's arithmetic must not depend on which rows are reset)."""
         n = self.num_envs
-        new = {"raw": raw, "observation": self._normalise(raw),
+        new = {"observation": self._normalise(raw),
                "episode_reward": torch.zeros(n, 1), "step_count": torch.zeros(n, 1, dtype=torch.int64)}
         if self.shaping is not None:
-            new["phi"] = self._potential(raw)
+            new["phi"] = self.shaping.potential(raw)
         if mask is None or self._root is None:
             self._root = new
             return
@@ -108,7 +105,7 @@ class LeanCollector:
         episode_reward = root["episode_reward"] + reward  # RewardSum: before shaping
         if self.shaping is not None:
             p = self.shaping.params
-            phi_next = self._potential(raw)
+            phi_next = self.shaping.potential(raw)
             extra = phi_next - root["phi"]
             if p.k_linger:
                 extra = extra - linger_cost(raw, p)
@@ -123,7 +120,7 @@ class LeanCollector:
                 "step_count": step_count}
         for k in NEXT_KEYS:
             out["next", k][:, t] = step[k]
-        self._root = {"raw": raw, "observation": obs, "episode_reward": episode_reward, "step_count": step_count}
+        self._root = {"observation": obs, "episode_reward": episode_reward, "step_count": step_count}
         if self.shaping is not None:
             self._root["phi"] = phi_next
         if done.any():

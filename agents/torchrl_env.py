@@ -294,9 +294,11 @@ class AsvDockingTorchEnv(EnvBase):
         mask = np.asarray(vessels, dtype=bool).reshape(-1)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"vessels must be a bool mask of shape ({self.num_envs},), got {mask.shape}")
-        lacking = [i for i in np.flatnonzero(mask) if not slip_regions(self.vec.vessel_harbour(i))]
+        # one check per model: a model's vessels share its harbour and berth
+        lacking = [k for k in np.unique(self.vec.chunk_of[mask]) if not slip_regions(self.vec.chunks[k].sim.harbour)]
         if lacking:
-            raise ValueError(f"slip starts need a harbour with piers beside the berth; vessels {lacking} have none")
+            vessels = np.flatnonzero(mask & np.isin(self.vec.chunk_of, lacking)).tolist()
+            raise ValueError(f"slip starts need a harbour with piers beside the berth; vessels {vessels} have none")
         self._slip_mask = mask
 
     def _draw_slip_start(self, i: int) -> np.ndarray:

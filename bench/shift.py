@@ -101,11 +101,11 @@ def _cell(out: Path, policy_spec: str, name: str, tree_spec: str, env_id: str, a
     return cached_cell(out / "cells" / f"{name}__{env_id}.json", key, compute)
 
 
-def _fmt(v, ci, fmt="{:.2f}", sign=False):
+def _fmt(v, ci, fmt="{:.2f}"):
+    """``v`` (and ``[lo, hi]``) in ``fmt``; "n/a" for None."""
     if v is None:
         return "n/a"
-    f = (lambda x: ("{:+" + fmt[2:]).format(x)) if sign else fmt.format
-    return f(v) if ci is None else f"{f(v)} [{f(ci[0])}, {f(ci[1])}]"
+    return fmt.format(v) if ci is None else f"{fmt.format(v)} [{fmt.format(ci[0])}, {fmt.format(ci[1])}]"
 
 
 def summary_md(rows: list[dict], trees: list[str], prov: dict, args) -> str:
@@ -120,8 +120,8 @@ def summary_md(rows: list[dict], trees: list[str], prov: dict, args) -> str:
                 (f"{a['warned']} of {a['crashes_to_warn']}"
                  + (f", lead {a['median_lead_steps']:.0f} steps" if a["median_lead_steps"] is not None else ""))
             table.append([r["level"], f"`{r['env_id']}`", name, _fmt(c["max_mae_pct"], c["max_mae_pct_ci"]),
-                          _fmt(c["crash_gap_points"], c["crash_gap_ci_points"], "{:.1f}", sign=True),
-                          _fmt(c["dock_gap_points"], c["dock_gap_ci_points"], "{:.1f}", sign=True),
+                          _fmt(c["crash_gap_points"], c["crash_gap_ci_points"], "{:+.1f}"),
+                          _fmt(c["dock_gap_points"], c["dock_gap_ci_points"], "{:+.1f}"),
                           _fmt(None if a["alarm_rate"] is None else 100 * a["alarm_rate"], None, "{:.1f}"),
                           _fmt(None if a["false_alarm_rate"] is None else 100 * a["false_alarm_rate"], None, "{:.1f}"),
                           warned])

@@ -456,12 +456,7 @@ class HullHydrodynamics:
             # speed · (cos, sin): one IEEE product each, the same bits as the scalar products, so a
             # speed-only change (gusts, every control step) costs no Python loop over the hulls
             arr[idx] = table[idx, 0:1] * unit[idx]
-        # In place: compiled callers (``_kernels.physics_step``) hold these arrays.
-        self._wind_on[:] = self._speed_dir["wind"][:, 0] > 0
-        if self._scalar or not hasattr(self, "callback"):  # the closure holds the weather as floats
-            self._build_scalar()
-        for data, adr in getattr(self, "_plugin_states", ()):
-            self._write_plugin_state(data, adr)
+        self._publish()
 
     def set_wind_speeds(self, speed: np.ndarray) -> None:
         """Every hull's wind speed (n,), m/s ≥ 0, directions kept: what ``set_disturbance(
@@ -474,8 +469,13 @@ class HullHydrodynamics:
         table = self._speed_dir["wind"]
         table[:, 0] = speed
         np.multiply(table[:, 0:1], self._unit["wind"], out=self._wind)  # in place: compiled callers hold it
-        np.greater(table[:, 0], 0.0, out=self._wind_on)
-        if self._scalar or not hasattr(self, "callback"):
+        self._publish()
+
+    def _publish(self) -> None:
+        """Hand the new weather to every path that applies it."""
+        # In place: compiled callers (``_kernels.physics_step``) hold these arrays.
+        np.greater(self._speed_dir["wind"][:, 0], 0.0, out=self._wind_on)
+        if self._scalar or not hasattr(self, "callback"):  # the closure holds the weather as floats
             self._build_scalar()
         for data, adr in getattr(self, "_plugin_states", ()):
             self._write_plugin_state(data, adr)

@@ -54,7 +54,12 @@ viewer = env.unwrapped._viewer
 out.update(lit_open=lit(), syncs=viewer.syncs, running=viewer.is_running(), threads_open=viewer_threads())
 if close:
     env.close()
-    out.update(threads_closed=viewer_threads(), lit_closed=lit())
+    threads_closed = viewer_threads()
+    # the thread has destroyed its window, but the X server repaints the root on its own schedule
+    deadline = time.monotonic() + 10.0
+    while lit() != 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    out.update(threads_closed=threads_closed, lit_closed=lit())
 print(json.dumps(out), flush=True)
 '''
 

@@ -179,10 +179,11 @@ def critic_policy(tmp_path_factory):
     return load_policy(root / "with_critic.pt"), root / "with_critic.pt"
 
 
-def test_matrix_refuses_viper_without_a_critic_before_writing(tmp_path):
+def test_matrix_refuses_viper_without_a_critic_before_writing(tmp_path, critic_policy):
     from bench import matrix
 
-    spec = matrix.MatrixSpec(name="v", policy="agents/trained/policy.pt", methods=["viper"], max_leaves=[8], seeds=[0],
+    bare = critic_policy[1].parent / "policy.pt"  # the same policy saved without its critic
+    spec = matrix.MatrixSpec(name="v", policy=str(bare), methods=["viper"], max_leaves=[8], seeds=[0],
                              rounds=[1], n=4)
     with pytest.raises(ValueError, match="agents.critic"):
         matrix.run_matrix(spec, root=tmp_path, workers=1, log=None)

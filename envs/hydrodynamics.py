@@ -300,12 +300,40 @@ def _hull_forces_kernel(qpos, qvel, f_act, f_app, f_pas, psi_adr, dof_adr, cur, 
         f_pas[ir] = f_pas[ir] + on
 
 
-try:  # compiled once per machine (cache=True); the pure-Python kernel is the fallback
+def _wind_speeds_kernel(speed, table, unit, wind, wind_on):
+    """table[:, 0] = speed, wind = speed · unit (one IEEE product each, as numpy's), wind_on =
+    speed > 0; False, writing nothing, if a speed is negative, NaN or infinite."""
+    n = speed.shape[0]
+    for i in range(n):
+        if not (speed[i] >= 0.0 and speed[i] < math.inf):
+            return False
+    for i in range(n):
+        v = speed[i]
+        table[i, 0] = v
+        wind[i, 0] = v * unit[i, 0]
+        wind[i, 1] = v * unit[i, 1]
+        wind_on[i] = v > 0.0
+    return True
+
+
+def _plugin_state_kernel(state, adr, cur, wind, wind_on):
+    """Each hull's 4 plugin-state numbers (``envs.plugin``): current, then wind (zero: no wind)."""
+    for h in range(adr.shape[0]):
+        a = adr[h]
+        state[a] = cur[h, 0]
+        state[a + 1] = cur[h, 1]
+        state[a + 2] = wind[h, 0] if wind_on[h] else 0.0
+        state[a + 3] = wind[h, 1] if wind_on[h] else 0.0
+
+
+try:  # compiled once per machine (cache=True); the pure-Python kernels are the fallback
     import numba as _numba
     _hull_forces = _numba.njit(cache=True, nogil=True)(_hull_forces_kernel)
+    _wind_speeds = _numba.njit(cache=True, nogil=True)(_wind_speeds_kernel)
+    _plugin_state = _numba.njit(cache=True, nogil=True)(_plugin_state_kernel)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
-    _hull_forces = _hull_forces_kernel
+    _hull_forces, _wind_speeds, _plugin_state = _hull_forces_kernel, _wind_speeds_kernel, _plugin_state_kernel
     HAVE_NUMBA = False
 
 
@@ -463,13 +491,14 @@ class HullHydrodynamics:
         wind_speed=speed)`` does for all hulls, with the same products, without its general
         bookkeeping (the gusts change the wind of every hull at every control step)."""
         speed = np.asarray(speed, dtype=np.float64)
-        # min ≥ 0 fails for NaN too; max < inf catches infinity: two reductions, no temporaries
-        if speed.shape != (self.n,) or not (speed.min() >= 0.0 and speed.max() < math.inf):
+        # in place: compiled callers (``_kernels.physics_step``) hold these arrays
+        if speed.shape != (self.n,) or not _wind_speeds(speed, self._speed_dir["wind"], self._unit["wind"],
+                                                         self._wind, self._wind_on):
             raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
-        table = self._speed_dir["wind"]
-        table[:, 0] = speed
-        np.multiply(table[:, 0:1], self._unit["wind"], out=self._wind)  # in place: compiled callers hold it
-        self._publish()
+        if self._scalar or not hasattr(self, "callback"):
+            self._build_scalar()
+        for data, adr in getattr(self, "_plugin_states", ()):
+            _plugin_state(data.plugin_state, adr, self._cur, self._wind, self._wind_on)
 
     def _publish(self) -> None:
         """Hand the new weather to every path that applies it."""
@@ -492,10 +521,7 @@ class HullHydrodynamics:
 
     def _write_plugin_state(self, data: mujoco.MjData, adr: np.ndarray) -> None:
         # the same numbers the compiled kernel reads; zero wind is "no wind"
-        state = data.plugin_state
-        for h, a in enumerate(adr.tolist()):
-            state[a:a + 2] = self._cur[h]
-            state[a + 2:a + 4] = self._wind[h] if self._wind_on[h] else 0.0
+        _plugin_state(data.plugin_state, adr, self._cur, self._wind, self._wind_on)
 
     def reset(self, hulls=None) -> None:
         """Nothing to forget: the callback has no memory (exact acceleration solve). Kept for the env API."""

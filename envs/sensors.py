@@ -81,6 +81,35 @@ def _measure(pose, nu, true_obs, noise, bias, berth, out):
             out[i, j] = true_obs[i, j]
 
 
+@numba.njit(cache=True, nogil=True)
+def _take_noise(pool, used, hulls, noise):
+    """noise[h] = the next unused row of hull h's pool, for h in ``hulls``; returns how many of
+    them have used their pool up (to be refilled before the next take)."""
+    empty = 0
+    for h in hulls:
+        k = used[h]
+        for j in range(6):
+            noise[h, j] = pool[h, k, j]
+        used[h] = k + 1
+        if k + 1 == pool.shape[1]:
+            empty += 1
+    return empty
+
+
+@numba.njit(cache=True, nogil=True)
+def _delay_line(measured, ring, steps, delay, obs):
+    """Store each hull's measurement of step ``steps`` in its delay line and show it the one of
+    step max(steps - delay, 0)."""
+    k = delay + 1
+    for i in range(measured.shape[0]):
+        slot = steps[i] % k
+        for j in range(9):
+            ring[i, slot, j] = measured[i, j]
+        shown = max(steps[i] - delay, 0) % k
+        for j in range(9):
+            obs[i, j] = ring[i, shown, j]
+
+
 class ObservationModel:
     """The agent's observations of the hulls of one ``HarbourSimulation``: noise and delay.
 
@@ -88,6 +117,11 @@ class ObservationModel:
     (rad/s): standard deviations; ``heading_bias`` (rad): each episode's constant heading error is
     drawn from U[-heading_bias, heading_bias]; ``delay``: control steps.
     """
+
+    # Each episode's noise comes from its own generator, one draw of 6 per measurement. They are
+    # drawn POOL rows at a time: numpy's Generator gives the same stream in one call of (POOL, 6)
+    # as in POOL calls of 6, so the pool changes no bit and costs one Python call per POOL steps.
+    POOL = 64
 
     def __init__(self, sim, *, position_noise: float = 0.0, heading_noise: float = 0.0,
                  heading_bias: float = 0.0, velocity_noise: float = 0.0, yaw_rate_noise: float = 0.0,
@@ -101,6 +135,8 @@ class ObservationModel:
         self.berth = sim._berth
         self.bias = np.zeros(n)
         self.rngs: list[np.random.Generator | None] = [None] * n
+        self.pool = np.zeros((n, self.POOL if self.noisy else 0, 6))  # noise rows, already scaled by sigma
+        self.used = np.zeros(n, dtype=np.int64)  # rows of each hull's pool taken
         self.noise = np.zeros((n, 6))
         self.measured = np.zeros((n, 9))
         self.ring = np.zeros((n, self.delay + 1, 9))  # slot t % (delay + 1): measurement of step t
@@ -112,19 +148,24 @@ class ObservationModel:
         self.bias[hull] = rng.uniform(-self.heading_bias, self.heading_bias) if self.heading_bias > 0 else 0.0
         if self.noisy:
             self.rngs[hull] = np.random.default_rng(int(rng.integers(2**63)))
+            self._refill(hull)
+
+    def _refill(self, hull: int) -> None:
+        self.pool[hull] = self.rngs[hull].standard_normal((self.POOL, 6)) * self.sigma
+        self.used[hull] = 0
 
     def _measure(self, sensed: dict, hulls) -> None:
         if not self.noisy and self.heading_bias == 0.0:  # delay alone: the true observation, bit for bit
             self.measured[:] = sensed["obs"]
             return
-        if self.noisy:
-            for h in hulls:
-                self.noise[h] = self.rngs[h].standard_normal(6) * self.sigma
+        if self.noisy and _take_noise(self.pool, self.used, hulls, self.noise):
+            for h in np.flatnonzero(self.used == self.POOL):
+                self._refill(int(h))
         _measure(sensed["pose"], sensed["nu"], sensed["obs"], self.noise, self.bias, self.berth, self.measured)
 
     def reset(self, hulls: np.ndarray, sensed: dict) -> np.ndarray:
         """The reset observation of ``hulls`` (fills their delay line); returns the (n, 9) agent view."""
-        self._measure(sensed, hulls)
+        self._measure(sensed, np.asarray(hulls, dtype=np.int64))
         self.ring[hulls] = self.measured[hulls, None, :]
         self.obs[hulls] = self.measured[hulls]
         return self.obs
@@ -132,7 +173,5 @@ class ObservationModel:
     def step(self, sensed: dict, steps: np.ndarray) -> np.ndarray:
         """The observation of every hull after a control step (``steps``: steps taken so far)."""
         self._measure(sensed, self._rows)
-        k = self.delay + 1
-        self.ring[self._rows, steps % k] = self.measured
-        self.obs[:] = self.ring[self._rows, np.maximum(steps - self.delay, 0) % k]
+        _delay_line(self.measured, self.ring, steps, self.delay, self.obs)
         return self.obs

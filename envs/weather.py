@@ -117,6 +117,17 @@ def gust_series(mean_speed: float, phases: np.ndarray, dt: float, n: int) -> np.
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _gusting(mean_wind, gust, steps, out):
+    """out[i] = max(mean speed + v_g of hull i's step ``steps[i]`` (the last past the end), 0), with
+    numpy's maximum: it keeps a -0.0 and a NaN, as ``np.maximum(x, 0.0)`` does."""
+    last = gust.shape[1] - 1
+    for i in range(out.shape[0]):
+        v = mean_wind[i, 0] + gust[i, min(steps[i], last)]
+        out[i] = v if (v >= 0.0 or v != v) else 0.0
+    return out
+
+
 def check_range(name: str, value, low: float, high: float, unit: str):
     """``value`` as a (lo, hi) tuple of floats with low <= lo <= hi <= high, or None; ValueError
     naming ``name`` and the allowed range otherwise."""
@@ -151,7 +162,6 @@ class EpisodeWeather:
         self.current_now = np.zeros((n, 2))
         self.gust = np.zeros((n, steps))  # v_g at the start of each control step
         self._speed = np.zeros(n)
-        self._hulls = np.arange(n)
 
     def draw(self, hull: int, rng: np.random.Generator) -> None:
         """Draw hull ``hull``'s episode weather from ``rng`` (current, mean wind, gust phases; only
@@ -174,9 +184,7 @@ class EpisodeWeather:
 
     def wind_speed(self, steps: np.ndarray) -> np.ndarray:
         """(n,) wind speed (m/s) of each hull's control step ``steps`` (held at the last one past the end)."""
-        k = np.minimum(steps, self.gust.shape[1] - 1)
-        np.maximum(self.mean_wind[:, 0] + self.gust[self._hulls, k], 0.0, out=self._speed)
-        return self._speed
+        return _gusting(self.mean_wind, self.gust, np.asarray(steps, dtype=np.int64), self._speed)
 
     def before_step(self, steps: np.ndarray) -> None:
         """Set every hull's gusting wind for the control step that follows ``steps`` steps."""

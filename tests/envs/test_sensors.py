@@ -117,6 +117,32 @@ def test_the_delay_shifts_observations_by_exactly_k_steps(k):
         np.testing.assert_array_equal(late[t], plain[max(t - k, 0)])
 
 
+def test_pooled_noise_is_the_generator_drawn_six_at_a_time():
+    """The noise is drawn ObservationModel.POOL measurements at a time; what the agent sees must be
+    the per-measurement draws ``standard_normal(6) * sigma`` of the episode's generator, across
+    pool refills and a second episode (a fresh generator)."""
+    sigma = dict(position_noise=0.3, heading_noise=0.01, velocity_noise=0.05, yaw_rate_noise=0.002)
+    order = np.array([0.3, 0.3, 0.01, 0.05, 0.05, 0.002])
+    model = sensors.ObservationModel(_Sim(), **sigma)
+    sensed = _sensed(psi=0.0)  # true heading 0, berth at the origin (_Sim)
+    steps = 3 * sensors.ObservationModel.POOL + 5
+    for episode in range(2):
+        model.draw(0, np.random.default_rng(40 + episode))
+        # draw seeds the episode's noise generator with the first integer of the episode's one
+        noise_rng = np.random.default_rng(int(np.random.default_rng(40 + episode).integers(2**63)))
+        seen = [model.reset(np.array([0]), sensed)[0].copy()]
+        seen += [model.step(sensed, np.array([t]))[0].copy() for t in range(1, steps)]
+        want = np.array([noise_rng.standard_normal(6) * order for _ in range(steps)])
+        got = np.array(seen)
+        x, y = sensed["pose"][0, :2]
+        for k in range(steps):  # eq. of sensors._measure, in its order
+            xn, yn, psi = x + want[k, 0], y + want[k, 1], 0.0 + want[k, 2]
+            c, s = math.cos(psi), math.sin(psi)
+            assert got[k, 0] == c * (0.0 - xn) + s * (0.0 - yn)
+            assert got[k, 1] == -s * (0.0 - xn) + c * (0.0 - yn)
+        np.testing.assert_array_equal(got[:, 3:6], sensed["nu"][0] + want[:, 3:6])
+
+
 def test_noise_is_seeded_per_episode():
     actions = np.zeros((20, 5))
     a, b = _run("AsvDockingSensors-v0", actions, seed=9), _run("AsvDockingSensors-v0", actions, seed=9)

@@ -54,7 +54,9 @@ axes may grow.
 seeds: the mean and a 95 % t-interval across seeds of the max MAE % and the crash gap,
 and which settings are statistically tied with the best one (lowest mean crash gap):
 tied when Newcombe's paired interval of the crash-rate difference to the best, over the
-(seed, start) pairs both ran, contains 0. ``dockbench matrix --name N --compare A B``
+(seed, start) pairs both ran, contains 0; last, a methods × sizes table of the crash and docking
+gaps of the trees that fit a small-tree size class, each cell judged on its own paired intervals
+against its class's goal (``SMALL_TREE_GOALS``). ``dockbench matrix --name N --compare A B``
 prints that paired test for two cells from the stored outcomes, running nothing.
 Plots: MAE, crash gap, fit time and depth against ``max_leaves``, and ``pareto.png``:
 leaves (log) against the crash gap, every cell a point with its 95 % interval, one line
@@ -643,6 +645,87 @@ def leaf_count(r: dict) -> float:
     return _num(r["max_leaves"]) if math.isnan(x) else x
 
 
+# Goals for small trees, tree − policy on the same starts (points), by size class: (max leaves,
+# max depth or None, crash gap at most, upper end of its interval at most or None, docking gap at
+# least). A cell is judged against the goal of the smallest class it fits, on its own paired 95 %
+# intervals: PASS when the whole interval meets a bound (where a class names the interval's end,
+# that end is the bound), "within noise" when only the point does, FAIL otherwise.
+SMALL_TREE_GOALS = ((8, None, 2.0, None, -3.0), (16, None, 1.0, 2.0, -1.0), (32, 6, 0.5, None, -0.5))
+
+
+def small_tree_class(r: dict) -> tuple | None:
+    """The ``SMALL_TREE_GOALS`` entry of a cell's size (its leaves and deepest leaf); None if none fits."""
+    leaves, depth = _num(r["n_leaves"]), _num(r.get("depth_max"))
+    for goal in SMALL_TREE_GOALS:
+        if leaves <= goal[0] and (goal[1] is None or depth <= goal[1]):
+            return goal
+    return None
+
+
+def small_tree_verdict(r: dict) -> str:
+    """"PASS", "within noise" or "FAIL" of a cell against its size class's goal; "" without one."""
+    goal = small_tree_class(r)
+    if goal is None:
+        return ""
+    _, _, crash_max, crash_hi_max, dock_min = goal
+    crash, crash_hi = _num(r["crash_gap_points"]), _num(r.get("crash_gap_hi"))
+    dock, dock_lo = _num(r.get("dock_gap_points")), _num(r.get("dock_gap_lo"))
+    if any(math.isnan(x) for x in (crash, crash_hi, dock, dock_lo)):
+        return NA
+    if crash_hi_max is not None:  # the class names the bound its interval's upper end must keep
+        crash_v = "PASS" if crash <= crash_max and crash_hi <= crash_hi_max else "FAIL"
+    else:
+        crash_v = "PASS" if crash_hi <= crash_max else "within noise" if crash <= crash_max else "FAIL"
+    dock_v = "PASS" if dock_lo >= dock_min else "within noise" if dock >= dock_min else "FAIL"
+    if "FAIL" in (crash_v, dock_v):
+        return "FAIL"
+    return "PASS" if crash_v == dock_v == "PASS" else "within noise"
+
+
+def _goals_md(rows: list[dict]) -> list[str]:
+    """The methods × sizes table against SMALL_TREE_GOALS: per setting, the crash and docking gaps
+    (mean over its seeds) and how many of its seeds meet their class's goal."""
+    from common.io import markdown_table
+
+    judged = [r for r in rows if small_tree_class(r) is not None]
+    if not judged:
+        return []
+    sizes = sorted({int(_num(r["max_leaves"])) for r in judged})
+    table: dict = {}
+    for r in judged:
+        key = (r["env_id"], method_of(r), family_of(r), r["rounds"], r["max_depth"], r["min_samples_leaf"])
+        table.setdefault(key, {}).setdefault(int(_num(r["max_leaves"])), []).append(r)
+    body = []
+    for key, by_size in table.items():
+        line = [key[0], key[1], key[2]]
+        for size in sizes:
+            g = by_size.get(size)
+            if not g:
+                line.append("")
+                continue
+            verdicts = [small_tree_verdict(r) for r in g]
+            crash = np.mean([_num(r["crash_gap_points"]) for r in g])
+            dock = np.mean([_num(r.get("dock_gap_points")) for r in g])
+            if len(g) == 1:
+                text = (f"{crash:+.1f} {_ci(g[0], 'crash_gap', '+.1f')} / {dock:+.1f} "
+                        f"{_ci(g[0], 'dock_gap', '+.1f')}: {verdicts[0]}")
+            else:
+                text = (f"{crash:+.2f} / {dock:+.2f} (mean of {len(g)} seeds): PASS on "
+                        f"{verdicts.count('PASS')}, within noise on {verdicts.count('within noise')}")
+            line.append(text)
+        body.append(line)
+    classes = "; ".join(f"≤ {c[0]} leaves{f', depth ≤ {c[1]}' if c[1] is not None else ''}: crash gap ≤ "
+                        f"{c[2]:+g}{f' (upper end ≤ {c[3]:+g})' if c[3] is not None else ''}, docking gap ≥ {c[4]:+g}"
+                        for c in SMALL_TREE_GOALS)
+    return ["## Against the small-tree goals", "",
+            f"Goals, tree − policy in points, by size class ({classes}). Each entry: crash gap / docking gap "
+            "(with one seed, each with its paired 95 % interval), and the verdict against the goal of the "
+            "smallest class the tree fits (its leaves and deepest leaf): PASS when the whole interval meets it, "
+            "within noise when only the point does. Cells that fit no class (too many leaves, or deeper than "
+            "6 at 17-32 leaves) are left out.", "",
+            markdown_table(["env", "method", "family", *(f"max {s} leaves" for s in sizes)], body), ""]
+
+
 def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None = None) -> str:
     """The matrix as markdown: per-cell rows, then per-setting rows over seeds, with intervals and ties.
 
@@ -715,6 +798,7 @@ def summary_md(spec: MatrixSpec, rows: list[dict], prov: dict, out: Path | None 
                               "leaves (mean)",
                               "max MAE % (95 % CI over seeds)", "crash gap pts (95 % CI over seeds)",
                               "tree crash % (mean)", "crash vs best"], agg), "",
+              *_goals_md(rows),
               f"Regenerate: `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""]
     return "\n".join(parts)
 

@@ -312,3 +312,28 @@ def test_a_consistent_small_difference_is_not_a_tie(tmp_path, quick):
     assert by_leaves == {4: "best", 8: "worse"}
     with pytest.raises(ValueError, match="unknown cell"):  # not in a cells.csv here: refused by name
         mx.compare_cells(tmp_path, rows[0]["cell"], rows[3]["cell"])
+
+
+def test_small_tree_goals_judge_each_cell_by_its_size_class():
+    """The class is the smallest that the tree's leaves and deepest leaf fit; PASS needs the whole
+    interval (for ≤ 16 leaves: the point ≤ +1 and the upper end ≤ +2), within noise the point only."""
+    def cell(leaves, depth, crash, crash_hi, dock, dock_lo):
+        return {"n_leaves": leaves, "depth_max": depth, "crash_gap_points": crash, "crash_gap_hi": crash_hi,
+                "dock_gap_points": dock, "dock_gap_lo": dock_lo}
+
+    assert mx.small_tree_class(cell(8, 3, 0, 0, 0, 0))[0] == 8
+    assert mx.small_tree_class(cell(12, 9, 0, 0, 0, 0))[0] == 16  # no depth cap at 16 leaves
+    assert mx.small_tree_class(cell(32, 6, 0, 0, 0, 0))[0] == 32
+    assert mx.small_tree_class(cell(32, 7, 0, 0, 0, 0)) is None and mx.small_tree_class(cell(33, 5, 0, 0, 0, 0)) is None
+    v = mx.small_tree_verdict
+    assert v(cell(8, 3, 1.9, 2.0, -2.0, -3.0)) == "PASS"
+    assert v(cell(8, 3, 1.9, 2.1, -2.0, -3.0)) == "within noise"  # interval crosses +2
+    assert v(cell(8, 3, 2.1, 3.0, -2.0, -2.5)) == "FAIL"
+    assert v(cell(8, 3, 1.0, 1.5, -2.9, -3.5)) == "within noise"  # docking interval crosses -3
+    assert v(cell(8, 3, 1.0, 1.5, -3.1, -4.0)) == "FAIL"
+    assert v(cell(16, 4, 1.0, 2.0, -1.0, -1.0)) == "PASS"
+    assert v(cell(16, 4, 1.0, 2.1, -0.5, -0.9)) == "FAIL"  # the upper end is the bound itself
+    assert v(cell(16, 4, 0.3, 1.1, -1.0, -1.9)) == "within noise"
+    assert v(cell(32, 6, 0.5, 0.5, -0.5, -0.5)) == "PASS" and v(cell(32, 6, 0.6, 0.9, 0.0, 0.0)) == "FAIL"
+    assert v(cell(64, 8, 0.0, 0.0, 0.0, 0.0)) == ""  # no goal at 64 leaves
+    assert v({**cell(8, 3, 1.0, 1.5, -1.0, -2.0), "dock_gap_lo": ""}) == "n/a"  # an older row without intervals

@@ -26,7 +26,7 @@ from common.threads import pin_env
 GOAL_SINGLE = 15_000  # env steps/s
 GOAL_BATCHED = 30_000  # vessel-steps/s
 GOAL_VARIANT = 0.8  # single-env steps/s of a hard variant, as a share of calm water's
-REPEATS = 5  # interleaved repeats of the plugin's speed-up measurements
+REPEATS = 5  # interleaved repeats of the ratio measurements (plugin speed-up, hard variants)
 
 
 def _rate(fn, min_seconds: float, clock=time.process_time) -> float:
@@ -273,16 +273,26 @@ def main(argv: list[str] | None = None) -> int:
                         f"{compiled:,.0f}", f"far from obstacles (no collision checks in substeps, as the env), refresh included; "
                         f"ceiling for the single env at 5 substeps: "
                         f"{compiled / 5:,.0f} steps/s"])
-    single = bench_single(seconds, args.seed)
+    # The hard variants against calm water: single 2 s runs vary by more than the 0.8× goal's
+    # margin, so each env runs REPEATS times, interleaved, and the medians are compared.
+    variant_ids = ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0")
+    runs = {k: [] for k in ("AsvDocking-v0", *variant_ids)}
+    for _ in range(1 if args.quick else REPEATS):
+        runs["AsvDocking-v0"].append(bench_single(seconds, args.seed))
+        for env_id in variant_ids:
+            runs[env_id].append(bench_variant(env_id, seconds, args.seed))
+    med = {k: float(np.median(v)) for k, v in runs.items()}
+    spread = lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"  # noqa: E731
+    single = med["AsvDocking-v0"]
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
-                 f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}"])
+                 f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}; {spread('AsvDocking-v0')}"])
     # Weather draws, gusts, navigation noise and delay must cost little against calm water.
-    for env_id in ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0"):
-        rate = bench_variant(env_id, seconds, args.seed)
+    for env_id in variant_ids:
+        rate = med[env_id]
         rows.append([f"{env_id} single env (hard: gusts{', noise and delay' if 'Vagen' in env_id else ''}), "
                      f"env steps/s", f"{rate:,.0f}",
                      f"{rate / single:.2f}× calm (goal ≥ {GOAL_VARIANT}×: "
-                     f"{'PASS' if rate >= GOAL_VARIANT * single else 'FAIL'})"])
+                     f"{'PASS' if rate >= GOAL_VARIANT * single else 'FAIL'}); {spread(env_id)}"])
     if compiled is not None:
         reference = bench_single(seconds, args.seed, compiled=False)
         rows.append(["AsvDocking-v0 single env, Python reference path, env steps/s", f"{reference:,.0f}",

@@ -1,5 +1,5 @@
 """The critic in the policy file and ``agents.critic``: files with and without a critic round-trip
-(the committed /1 file loads without one), V equals the TorchRL critic, the trainer exports
+(a format-1 file loads without one), V equals the TorchRL critic, the trainer exports
 its critic with the reward it estimates, returns and the regression are exact on a toy with
 known values, the shaped reward is the hand formula, and a small fit end to end."""
 
@@ -46,12 +46,22 @@ def _torch_value(critic, obs, loc, scale) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the file
-def test_committed_policy_file_loads_without_a_critic():
+def test_committed_policy_file_carries_its_critic_and_a_format_1_copy_still_loads(tmp_path):
     policy = load_policy(agents.DEFAULT_POLICY)
-    assert policy.info["format"] == "dockbench-policy/1" and policy.critic is None
+    assert policy.info["format"] == "dockbench-policy/2" and policy.critic is not None
+    fit = policy.critic.info["fit"]
+    assert fit["explained_variance_heldout"] > 0.95 and fit["heldout_episodes"] >= 20
+    obs = _obs(16)
+    assert np.all(np.isfinite(policy.value(obs)))
+    # the same file as format 1 (before critics were stored): it loads, acts the same, has no critic
+    payload = torch.load(agents.DEFAULT_POLICY, weights_only=True)
+    old = {k: v for k, v in payload.items() if not k.startswith("critic")}
+    torch.save({**old, "format": "dockbench-policy/1"}, tmp_path / "v1.pt")
+    v1 = load_policy(tmp_path / "v1.pt")
+    assert v1.info["format"] == "dockbench-policy/1" and v1.critic is None
     with pytest.raises(ValueError, match="carries no critic.*python -m agents.critic"):
-        policy.value(np.zeros(9))
-    assert policy(_obs(4)).shape == (4, 5)
+        v1.value(np.zeros(9))
+    np.testing.assert_array_equal(v1(obs), policy(obs))
 
 
 def test_policy_file_round_trips_with_and_without_a_critic(tmp_path):

@@ -192,17 +192,20 @@ def test_a_matrix_with_rules_and_a_rule_column_resumes_as_failed_lmt(axes, tmp_p
 
 @pytest.mark.parametrize("name", ["small-trees", "ppo-leaves"])
 def test_committed_matrices_keep_their_cells_and_summary(name):
-    """Their spec.json (``rules``) gives the cells.csv's ids, and the summary, less the family column and with
-    "method" for "rule", is the committed summary.md to the character."""
+    """Their spec.json (``rules``) gives the cells.csv's ids, and the summary is the committed summary.md to the
+    character (for one written before them: less the family column, "rule" for "method", no goals table)."""
     out = COMMITTED / name
     if not (out / "cells.csv").exists():
         pytest.skip(f"{out} is not in this checkout")
     saved = json.loads((out / "spec.json").read_text())
     spec = mx.MatrixSpec.from_dict(saved["spec"])
     rows = mx.read_cells(out / "cells.csv")
-    assert sorted(c["cell"] for c in spec.cells()) == sorted(r["cell"] for r in rows)
+    # spec.json is the last run's: all its cells are recorded; cells of earlier runs with other axis
+    # values stay (axes may grow between runs), after the last run's, in the order run_matrix writes
+    ids = [r["cell"] for r in rows]
+    assert {c["cell"] for c in spec.cells()} <= set(ids) and len(set(ids)) == len(ids)
     rank = {c["cell"]: i for i, c in enumerate(spec.cells())}
-    assert [rank[r["cell"]] for r in rows] == sorted(rank[r["cell"]] for r in rows)  # the order run_matrix writes
+    assert [rank.get(i, len(rank)) for i in ids] == sorted(rank.get(i, len(rank)) for i in ids)
     md = mx.summary_md(spec, rows, saved["provenance"], out)
     committed = (out / "summary.md").read_text()
 
@@ -219,7 +222,12 @@ def test_committed_matrices_keep_their_cells_and_summary(name):
                          .replace("| env | method |", "| env | rule |"))
         return "\n".join(lines)
 
-    assert drop_family(md).rstrip("\n") == committed.rstrip("\n")
+    if "| env | seed | rule |" in committed:  # written before the method and family columns
+        md = drop_family(md)
+    if "## Against the small-tree goals" not in committed:  # written before the goals table
+        head, _, tail = md.partition("## Against the small-tree goals")
+        md = head + tail[tail.index("Regenerate:"):]
+    assert md.rstrip("\n") == committed.rstrip("\n")
 
 
 @pytest.mark.parametrize("bad, match", [

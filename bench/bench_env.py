@@ -15,6 +15,7 @@ import inspect
 import os
 import sys
 import time
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -251,6 +252,18 @@ def bench_variant(env_id: str, seconds: float, seed: int) -> float:
     return _env_rate(AsvDockingEnv(**envs.VARIANTS[env_id]), seconds, seed)
 
 
+def _interleaved(measures: dict, repeats: int) -> tuple[dict, Callable[[str], str]]:
+    """Each of ``measures`` (name → rate function) ``repeats`` times, interleaved: the median rate of
+    each, and a note of its spread. Single 2 s runs on a shared 2-vCPU machine vary by more than
+    the ratio goals' margins (up to 1.6x on 2 threads)."""
+    runs = {k: [] for k in measures}
+    for _ in range(repeats):
+        for k, fn in measures.items():
+            runs[k].append(fn())
+    med = {k: float(np.median(v)) for k, v in runs.items()}
+    return med, lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="short timings and small batches (for tests)")
@@ -273,16 +286,11 @@ def main(argv: list[str] | None = None) -> int:
                         f"{compiled:,.0f}", f"far from obstacles (no collision checks in substeps, as the env), refresh included; "
                         f"ceiling for the single env at 5 substeps: "
                         f"{compiled / 5:,.0f} steps/s"])
-    # The hard variants against calm water: single 2 s runs vary by more than the 0.8× goal's
-    # margin, so each env runs REPEATS times, interleaved, and the medians are compared.
+    # The hard variants against calm water, medians of interleaved runs.
     variant_ids = ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0")
-    runs = {k: [] for k in ("AsvDocking-v0", *variant_ids)}
-    for _ in range(1 if args.quick else REPEATS):
-        runs["AsvDocking-v0"].append(bench_single(seconds, args.seed))
-        for env_id in variant_ids:
-            runs[env_id].append(bench_variant(env_id, seconds, args.seed))
-    med = {k: float(np.median(v)) for k, v in runs.items()}
-    spread = lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"  # noqa: E731
+    med, spread = _interleaved({"AsvDocking-v0": lambda: bench_single(seconds, args.seed),
+                                **{i: (lambda i=i: bench_variant(i, seconds, args.seed)) for i in variant_ids}},
+                               1 if args.quick else REPEATS)
     single = med["AsvDocking-v0"]
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
                  f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}; {spread('AsvDocking-v0')}"])
@@ -325,19 +333,14 @@ def main(argv: list[str] | None = None) -> int:
         n_env = sizes[-1]
         hpm = inspect.signature(AsvDockingVectorEnv).parameters["hulls_per_model"].default
         # The speed-ups below are ratios to the compiled-kernel path (32 hulls per model, 1 thread)
-        # measured beside them: every configuration REPEATS times, interleaved, and the median of
-        # each. Single runs of 2 s on a shared 2-vCPU machine vary by up to 1.6x on 2 threads.
+        # measured beside them, medians of interleaved runs.
         configs = {"kernel": dict(hulls_per_model=32, physics="kernel", threads=1),
                    "plugin 32": dict(hulls_per_model=32, physics="plugin", threads=1),
                    "plugin 1": dict(hulls_per_model=hpm, physics="plugin", threads=1),
                    "plugin 2": dict(hulls_per_model=hpm, physics="plugin", threads=2)}
-        runs = {k: [] for k in configs}
-        for _ in range(1 if args.quick else REPEATS):
-            for k, kw in configs.items():
-                runs[k].append(bench_batched(n_env, seconds, args.seed, **kw))
-        med = {k: float(np.median(v)) for k, v in runs.items()}
+        med, spread = _interleaved({k: (lambda kw=kw: bench_batched(n_env, seconds, args.seed, **kw))
+                                    for k, kw in configs.items()}, 1 if args.quick else REPEATS)
         kernel = med["kernel"]
-        spread = lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"  # noqa: E731
         rows.append([f"batched env, {n_env} vessels, compiled kernel, 32 hulls per model, 1 thread (the baseline "
                      f"of the next rows), vessel-steps/s", f"{kernel:,.0f}", spread("kernel")])
         one = med["plugin 32"]

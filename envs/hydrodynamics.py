@@ -495,15 +495,16 @@ class HullHydrodynamics:
         if speed.shape != (self.n,) or not _wind_speeds(speed, self._speed_dir["wind"], self._unit["wind"],
                                                          self._wind, self._wind_on):
             raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
-        if self._scalar or not hasattr(self, "callback"):
-            self._build_scalar()
-        for data, adr in getattr(self, "_plugin_states", ()):
-            _plugin_state(data.plugin_state, adr, self._cur, self._wind, self._wind_on)
+        self._hand_off()  # the kernel has set wind_on
 
     def _publish(self) -> None:
         """Hand the new weather to every path that applies it."""
         # In place: compiled callers (``_kernels.physics_step``) hold these arrays.
         np.greater(self._speed_dir["wind"][:, 0], 0.0, out=self._wind_on)
+        self._hand_off()
+
+    def _hand_off(self) -> None:
+        """The weather arrays (wind_on included) to the scalar closure and the plugin states."""
         if self._scalar or not hasattr(self, "callback"):  # the closure holds the weather as floats
             self._build_scalar()
         for data, adr in getattr(self, "_plugin_states", ()):

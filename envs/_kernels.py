@@ -411,6 +411,27 @@ if STEP_AVAILABLE:
             prev_d[i] = berth_distance[i]
             done[i] = done[i] or terminated[i] or truncated[i]
 
+    @numba.njit(cache=False, nogil=True)
+    def control_steps(refs, dims, scalars, actions, first_row, models, copies):
+        """``control_step`` of several models in one call, each on its rows of ``actions``, and
+        its results copied into the rows of arrays that hold every model's hulls.
+
+        ``refs``, ``dims``, ``scalars``: one row per model (``control_refs``); ``first_row[k]``:
+        model k's first row in ``actions`` and the destinations; ``models``: which to step,
+        in this order. ``copies`` rows are (``CONTROL_ARRAYS`` index of the source, destination
+        address, bytes per hull): the destinations are C-contiguous with one row per hull.
+        A batched env's thread makes one call a step, not one per model, so the Python between
+        the models' steps (which holds the GIL and so does not run in parallel) is gone.
+        """
+        for k in models:
+            n, r0 = dims[k, 4], first_row[k]
+            control_step(refs[k], dims[k], scalars[k], actions[r0:r0 + n])
+            for j in range(copies.shape[0]):
+                row = copies[j, 2]
+                src = numba.carray(_pointer(refs[k, copies[j, 0]], np.uint8), n * row)
+                dst = numba.carray(_pointer(copies[j, 1] + r0 * row, np.uint8), n * row)
+                dst[:] = src
+
 
 # (name, dtype, shape) of each array of ``control_step``, in its ``refs`` order; shapes name
 # the entries of its ``dims``: hulls n, model sizes nq, nv, na, nu, ngeom, obstacles nobst,

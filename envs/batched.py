@@ -32,7 +32,8 @@ from gymnasium.vector.utils import batch_space
 from common.threads import compute_threads
 
 from . import task as task_lib
-from .episodes import DockingConfig, StepResult, check_actions, parse_start
+from . import _kernels
+from .episodes import CompiledModels, DockingConfig, StepResult, check_actions, parse_start
 
 
 _OUTCOME_NAMES = np.array(task_lib.OUTCOME_NAMES, dtype=object)
@@ -91,7 +92,11 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         # unchanged, so the trajectories are the same for any thread count.
         self.threads = min(len(self.chunks), compute_threads() if threads is None else int(threads))
         self._pool, self._pool_pid = None, None
-        self._layout = None  # (row shape, dtype) of each StepResult field, from the first step
+        # With the compiled step, each thread steps its share of the models (i, i + threads, ...)
+        # in one kernel call a step.
+        self._compiled = CompiledModels(self.chunks, self.slices) if _kernels.STEP_AVAILABLE else None
+        self._shares = [np.arange(i, len(self.chunks), self.threads, dtype=np.int64) for i in range(self.threads)]
+        self._layout = None  # (row shape, dtype, byte offset, bytes) of each StepResult field, from the first step
         self.sim = self.chunks[0].sim  # the first model: rendering, geometry
         self.single_observation_space, self.single_action_space = self.config.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -262,46 +267,64 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             info["final_info"] = {"outcome": info["outcome"].copy(), "_outcome": done.copy()}
             self._reset_hulls(ended, obs)
             self._needs_reset[:] = False
-        for key in list(info):
-            if not key.startswith("_") and key not in ("final_info",):
-                info.setdefault("_" + key, np.ones(n, dtype=bool))
+        keys = [k for k in info if not k.startswith("_") and k != "final_info" and "_" + k not in info]
+        for k, mask in zip(keys, np.ones((len(keys), n), dtype=bool)):  # one allocation, a row each
+            info["_" + k] = mask
         return obs.astype(np.float32), reward, terminated, truncated, info
 
     def _step_chunks(self, a: np.ndarray) -> StepResult:
         """Step every model; the result's arrays are new, each chunk's rows copied into them by
-        the thread that stepped it (the copies run in parallel too, not after the join)."""
-        if self._layout is None:  # the first step: learn each field's row shape and dtype
-            parts = [ep.step_views(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
-            self._layout = [(f.shape[1:], f.dtype) for f in parts[0]]
-            return StepResult(*(np.concatenate(field) for field in zip(*parts)))
+        the thread that stepped it (the copies run in parallel too, not after the join). With the
+        compiled kernels a thread steps its share of the models in one call (``CompiledModels``)."""
         n = self.num_envs
-        res = StepResult(*(np.empty((n, *shape), dtype) for shape, dtype in self._layout))
+        if self._layout is None:  # the first step: learn each field's row shape, dtype and place
+            parts = [ep.step_views(a[sl]) for sl, ep in zip(self.slices, self.chunks)]
+            sizes = [-(-n * (f.nbytes // f.shape[0]) // 8) * 8 for f in parts[0]]  # bytes, 8-aligned
+            self._layout = [(f.shape[1:], f.dtype, int(off), n * (f.nbytes // f.shape[0]))
+                            for f, off in zip(parts[0], np.cumsum([0] + sizes))]
+            self._nbytes = int(sum(sizes))
+            if self._compiled is not None:
+                buf = np.empty(self._nbytes, dtype=np.uint8)
+                self._copies = self._compiled.copies(self._result_in(buf), base=buf.ctypes.data)
+            return StepResult(*(np.concatenate(field) for field in zip(*parts)))
+        # Every field a view of one new buffer: one allocation a step, and the kernel's copy list
+        # is the same but for the buffer's address.
+        buf = np.empty(self._nbytes, dtype=np.uint8)
+        res = self._result_in(buf)
+        if self._compiled is not None:
+            acts, copies = self._compiled.before_step(a), self._copies.copy()
+            copies[:, 1] += buf.ctypes.data
 
-        def step(k: int) -> None:
-            sl = self.slices[k]
-            for dst, src in zip(res, self.chunks[k].step_views(a[sl])):
-                dst[sl] = src
+            def share(i: int) -> None:
+                self._compiled.step(acts, self._shares[i], copies)
+        else:
+            def share(i: int) -> None:
+                for k in self._shares[i]:
+                    sl = self.slices[k]
+                    for dst, src in zip(res, self.chunks[k].step_views(a[sl])):
+                        dst[sl] = src
 
         if self.threads == 1:
-            for k in range(len(self.chunks)):
-                step(k)
-            return res
-        # A forked child inherits the pool object but not its threads: it needs its own.
-        if self._pool is None or self._pool_pid != os.getpid():
-            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="asv-docking")
-            self._pool_pid = os.getpid()
-        # Thread i steps models i, i + threads, ...; the calling thread takes share 0 rather than
-        # wait: threads - 1 hand-offs a step instead of one per model.
-
-        def share(first: int) -> None:
-            for k in range(first, len(self.chunks), self.threads):
-                step(k)
-
-        futures = [self._pool.submit(share, i) for i in range(1, self.threads)]
-        share(0)
-        for f in futures:
-            f.result()
+            share(0)
+        else:
+            # A forked child inherits the pool object but not its threads: it needs its own.
+            if self._pool is None or self._pool_pid != os.getpid():
+                self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="asv-docking")
+                self._pool_pid = os.getpid()
+            # The calling thread takes share 0 rather than wait: threads - 1 hand-offs a step.
+            futures = [self._pool.submit(share, i) for i in range(1, self.threads)]
+            share(0)
+            for f in futures:
+                f.result()
+        if self._compiled is not None:
+            self._compiled.after_step(res)
         return res
+
+    def _result_in(self, buf: np.ndarray) -> StepResult:
+        """A StepResult whose fields are views of ``buf`` (``_layout``: row shape, dtype, byte offset, bytes)."""
+        n = self.num_envs
+        return StepResult(*(buf[off:off + nbytes].view(dtype).reshape(n, *shape)
+                            for shape, dtype, off, nbytes in self._layout))
 
     def render(self):
         if self.render_mode != "rgb_array":

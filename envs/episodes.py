@@ -289,8 +289,10 @@ class DockingEpisodes:
         self._out = dict(commands=np.zeros((n, 5)), terms=np.zeros((n, len(task_lib.REWARD_TERMS))),
                          outcome=np.zeros(n, dtype=np.int8), left_area=np.zeros(n, dtype=bool),
                          terminated=np.zeros(n, dtype=bool), truncated=np.zeros(n, dtype=bool), reward=np.zeros(n))
+        #: (refs, dims, scalars) of ``_kernels.control_step`` for this model; None without the kernels
+        self.control = None
         if _kernels.STEP_AVAILABLE:
-            self._control = _kernels.control_refs(
+            self.control = _kernels.control_refs(
                 dict(sim.control_arrays, task_params=task.params, bounds=self.bounds, steps=self.steps,
                      prev_distance=self.prev_distance, done=self.done, **self._out),
                 dict(sim.control_dims, max_steps=self.max_episode_steps, nparam=len(task.params)),
@@ -372,25 +374,37 @@ class DockingEpisodes:
         """``step`` without the copies: the result's arrays are reused, valid until the next step."""
         if not _kernels.STEP_AVAILABLE:
             return self.step_python(actions)
-        actions = self._before_step(actions)
-        _kernels.control_step(*self._control, np.ascontiguousarray(actions, dtype=np.float64))
+        actions = self.before_step(actions)
+        _kernels.control_step(*self.control, np.ascontiguousarray(actions, dtype=np.float64))
         sensed, out = self.sim._sensed, self._out
-        obs = sensed["obs"] if self.sensors is None else self.sensors.step(sensed, self.steps)
-        return StepResult(obs, out["reward"], out["terminated"], out["truncated"], out["terms"],
+        return StepResult(self.observe_step(), out["reward"], out["terminated"], out["truncated"], out["terms"],
                           out["outcome"], out["left_area"], sensed["berth_distance"], out["commands"],
                           sensed["thrusters"], sensed["pose"], self.steps)
 
-    def _before_step(self, actions: np.ndarray) -> np.ndarray:
-        """The step's weather (gusts) and the actions the thrusters get (faults)."""
+    @property
+    def has_step_hooks(self) -> bool:
+        """Whether a step runs Python of its own around the compiled control step (weather,
+        sensors or faults): ``before_step`` before it, ``observe_step`` after it."""
+        return self.weather is not None or self.sensors is not None or self.faults is not None
+
+    def before_step(self, actions: np.ndarray) -> np.ndarray:
+        """The step's weather (gusts) and the actions the thrusters get (faults); call it once,
+        right before the step's physics (``_kernels.control_step`` of ``control``)."""
         if self.weather is not None:
             self.weather.before_step(self.steps)
         return actions if self.faults is None else self.faults.apply(actions)
+
+    def observe_step(self) -> np.ndarray:
+        """What the agent sees after the step: the sensed state, or the sensor model's reading of
+        it (noise, delay; drawn here, so call it once a step, after the physics)."""
+        sensed = self.sim._sensed
+        return sensed["obs"] if self.sensors is None else self.sensors.step(sensed, self.steps)
 
     def step_python(self, actions: np.ndarray):
         """Reference for ``step``: one call per stage through the Python methods of the simulation."""
         sim, task = self.sim, self.task
         n = sim.n
-        actions = self._before_step(actions)
+        actions = self.before_step(actions)
         commands = sim.command_actions(np.ascontiguousarray(actions, dtype=np.float64), self.done)
         sim.step_python()
         self.steps += 1
@@ -412,3 +426,81 @@ class DockingEpisodes:
             obs = self.sensors.step(sensed, self.steps)
         return StepResult(obs.copy(), reward, terminated, truncated, terms, outcome, left_area, d.copy(),
                           commands, sensed["thrusters"].copy(), sensed["pose"].copy(), self.steps.copy())
+
+
+# The compiled step's array (``_kernels.CONTROL_ARRAYS`` name) that holds each StepResult field
+# after ``DockingEpisodes.step_views`` (obs: the sensed state, before any sensor model).
+_RESULT_ARRAYS = StepResult(obs="obs", reward="reward", terminated="terminated", truncated="truncated",
+                            terms="terms", outcome="outcome", left_area="left_area",
+                            berth_distance="berth_distance", command="commands", thrusters="thrusters",
+                            pose="pose", steps="steps")
+
+
+class CompiledModels:
+    """Several models' ``DockingEpisodes`` stepped by the compiled kernel, many models a call.
+
+    Each model's hulls are the rows ``slices[k]`` of the batched arrays. ``step`` runs
+    ``_kernels.control_steps`` over a share of the models and copies each model's results into
+    those rows from inside the kernel: a thread of the batched env makes one call a step, and
+    no Python (which holds the GIL, so runs on one core at a time) comes between one model's
+    physics and the next. The models' weather and faults run before (``before_step``) and their
+    sensor models after (``after_step``), in Python, each from the model's own generators, so
+    every model steps as its own ``step_views`` does, to the bit.
+    """
+
+    def __init__(self, episodes: list[DockingEpisodes], slices: list[slice]):
+        if not _kernels.STEP_AVAILABLE:
+            raise RuntimeError("the compiled step is not available (envs._kernels.STEP_AVAILABLE is False)")
+        self.episodes, self.slices = episodes, slices
+        # One row per model; the models' own (refs, dims, scalars) are frozen, so these copies stay theirs.
+        for ep in episodes:
+            for a in ep.control:
+                a.flags.writeable = False
+        self.refs, self.dims, self.scalars = (np.ascontiguousarray(np.stack(x)) for x in zip(*(ep.control
+                                                                                              for ep in episodes)))
+        self.first_row = np.array([sl.start for sl in slices], dtype=np.int64)
+        self.hooked = [k for k, ep in enumerate(episodes) if ep.has_step_hooks]
+        self.sensed = [k for k, ep in enumerate(episodes) if ep.sensors is not None]
+        names = [name for name, _, _ in _kernels.CONTROL_ARRAYS]
+        # obs comes from the sensor models where any model has one (after_step), else from the kernel.
+        self._fields = [j for j, f in enumerate(StepResult._fields) if not (f == "obs" and self.sensed)]
+        self._sources = np.array([names.index(_RESULT_ARRAYS[j]) for j in self._fields], dtype=np.int64)
+        # Bytes per hull of each source: the destinations must match them (checked in ``copies``).
+        self._row_bytes = np.array([np.dtype(dtype).itemsize * math.prod(shape[1:])
+                                    for _, dtype, shape in (_kernels.CONTROL_ARRAYS[i] for i in self._sources)],
+                                   dtype=np.int64)
+
+    def before_step(self, actions: np.ndarray) -> np.ndarray:
+        """(N, 5) float64 actions the kernel steps with: the models' faults applied, weather drawn."""
+        if not self.hooked:
+            return np.ascontiguousarray(actions, dtype=np.float64)
+        acts = np.array(actions, dtype=np.float64, order="C")
+        for k in self.hooked:
+            sl = self.slices[k]
+            acts[sl] = self.episodes[k].before_step(actions[sl])
+        return acts
+
+    def copies(self, res: StepResult, base: int = 0) -> np.ndarray:
+        """The kernel's copy list into ``res`` (C-contiguous, one row per hull, the models' dtypes),
+        its destinations as byte offsets from address ``base``."""
+        rows = np.empty((len(self._fields), 3), dtype=np.int64)
+        rows[:, 0] = self._sources
+        for i, j in enumerate(self._fields):
+            a = res[j]
+            rows[i, 1] = a.ctypes.data - base
+            rows[i, 2] = a.itemsize * (a.size // a.shape[0]) if a.flags.c_contiguous else -1
+        if not np.array_equal(rows[:, 2], self._row_bytes):
+            bad = [StepResult._fields[j] for j, b, w in zip(self._fields, rows[:, 2], self._row_bytes) if b != w]
+            raise ValueError(f"StepResult fields {bad} do not match the compiled step's arrays "
+                             "(C-contiguous, the same dtype and row shape)")
+        return rows
+
+    def step(self, actions: np.ndarray, models: np.ndarray, copies: np.ndarray) -> None:
+        """Step ``models`` (indices, in this order) with the rows of ``actions`` (from ``before_step``)."""
+        _kernels.control_steps(self.refs, self.dims, self.scalars, actions, self.first_row, models, copies)
+
+    def after_step(self, res: StepResult) -> None:
+        """Every model's observation into ``res.obs`` where a sensor model reads it."""
+        if self.sensed:
+            for k, (sl, ep) in enumerate(zip(self.slices, self.episodes)):
+                res.obs[sl] = ep.observe_step()

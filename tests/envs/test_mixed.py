@@ -55,3 +55,33 @@ def test_bad_mixes_are_refused():
         AsvDockingVectorEnv(4, hulls_per_model=2, mix=[{}, {"frame_skip": 4}])
     with pytest.raises(ValueError, match="non-empty list of keyword-argument dicts"):
         AsvDockingVectorEnv(4, hulls_per_model=2, mix=[])
+
+
+def test_weather_faults_and_sensors_step_as_their_single_envs_on_two_threads():
+    """The batched step runs the models' weather and faults before the compiled physics of all
+    models and their sensor models after it: each vessel still sees what its single env sees,
+    noise and delay included, and one thread or two give the same bits."""
+    ids = ["AsvDockingSensors-v0", "AsvDockingStuck-v0", "AsvDockingVagenWeather-v0", "AsvDocking-v0"]
+    n, steps, seed = HULLS * len(ids), 30, 11
+    actions = np.random.default_rng(1).uniform(-1, 1, size=(steps, n, 5)).astype(np.float32)
+    runs = []
+    for threads in (1, 2):
+        vec = envs.make_mixed_vec(n, ids, hulls_per_model=HULLS, max_episode_steps=60, threads=threads)
+        assert vec.threads == threads
+        traj = [vec.reset(seed=seed)[0]]
+        traj += [vec.step(a)[0] for a in actions]
+        runs.append(np.array(traj))
+        vec.close()
+    np.testing.assert_array_equal(runs[0], runs[1])
+    for i in range(n):
+        env_id = ids[i // HULLS]
+        single = gym.make(f"envs:{env_id}", max_episode_steps=60).unwrapped
+        obs, _ = single.reset(seed=seed + i)
+        np.testing.assert_array_equal(obs, runs[1][0, i], err_msg=f"vessel {i} ({env_id}) start")
+        for t in range(steps):
+            obs, _, term, trunc, _ = single.step(actions[t, i])
+            np.testing.assert_allclose(obs, runs[1][t + 1, i], rtol=1e-6, atol=1e-5,
+                                       err_msg=f"vessel {i} ({env_id}) step {t + 1}")
+            if term or trunc:
+                break
+        single.close()

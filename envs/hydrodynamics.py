@@ -326,14 +326,25 @@ def _plugin_state_kernel(state, adr, cur, wind, wind_on):
         state[a + 3] = wind[h, 1] if wind_on[h] else 0.0
 
 
+def _wind_speeds_to_state_kernel(speed, table, unit, wind, wind_on, state, adr, cur):
+    """``_wind_speeds_kernel``, then, if it took the speeds, ``_plugin_state_kernel`` into one
+    plugin state (``adr`` empty: none): the per-step wind of the gusts in one compiled call."""
+    if not _wind_speeds(speed, table, unit, wind, wind_on):
+        return False
+    _plugin_state(state, adr, cur, wind, wind_on)
+    return True
+
+
 try:  # compiled once per machine (cache=True); the pure-Python kernels are the fallback
     import numba as _numba
     _hull_forces = _numba.njit(cache=True, nogil=True)(_hull_forces_kernel)
     _wind_speeds = _numba.njit(cache=True, nogil=True)(_wind_speeds_kernel)
     _plugin_state = _numba.njit(cache=True, nogil=True)(_plugin_state_kernel)
+    _wind_speeds_to_state = _numba.njit(cache=True, nogil=True)(_wind_speeds_to_state_kernel)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     _hull_forces, _wind_speeds, _plugin_state = _hull_forces_kernel, _wind_speeds_kernel, _plugin_state_kernel
+    _wind_speeds_to_state = _wind_speeds_to_state_kernel
     HAVE_NUMBA = False
 
 
@@ -400,6 +411,8 @@ class HullHydrodynamics:
         self._unit = {"current": np.zeros((n, 2)), "wind": np.zeros((n, 2))}  # (cos, sin) of the direction
         self._wind_on = np.zeros(n, dtype=bool)
         self._coef = np.zeros(15)  # damping, Coriolis remainder and wind coefficients (``_build_scalar``)
+        self._plugin_states: list[tuple[np.ndarray, np.ndarray]] = []  # (d.plugin_state, hull addresses)
+        self._no_state, self._no_adr = np.zeros(0), np.zeros(0, dtype=np.int64)
         self.set_disturbance(current_speed=current_speed, current_direction=current_direction,
                              wind_speed=wind_speed, wind_direction=wind_direction)
         self._installed = False
@@ -491,11 +504,15 @@ class HullHydrodynamics:
         wind_speed=speed)`` does for all hulls, with the same products, without its general
         bookkeeping (the gusts change the wind of every hull at every control step)."""
         speed = np.asarray(speed, dtype=np.float64)
-        # in place: compiled callers (``_kernels.physics_step``) hold these arrays
-        if speed.shape != (self.n,) or not _wind_speeds(speed, self._speed_dir["wind"], self._unit["wind"],
-                                                         self._wind, self._wind_on):
+        # In place: compiled callers (``_kernels.physics_step``) hold these arrays. The common case,
+        # one plugin state to drive, is one compiled call; the others hand off as set_disturbance does.
+        states = self._plugin_states
+        state, adr = states[0] if len(states) == 1 else (self._no_state, self._no_adr)
+        if speed.shape != (self.n,) or not _wind_speeds_to_state(speed, self._speed_dir["wind"], self._unit["wind"],
+                                                                  self._wind, self._wind_on, state, adr, self._cur):
             raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
-        self._hand_off()  # the kernel has set wind_on
+        if self._scalar or not hasattr(self, "callback") or len(states) > 1:
+            self._hand_off()  # the kernel has set wind_on
 
     def _publish(self) -> None:
         """Hand the new weather to every path that applies it."""
@@ -507,8 +524,8 @@ class HullHydrodynamics:
         """The weather arrays (wind_on included) to the scalar closure and the plugin states."""
         if self._scalar or not hasattr(self, "callback"):  # the closure holds the weather as floats
             self._build_scalar()
-        for data, adr in getattr(self, "_plugin_states", ()):
-            self._write_plugin_state(data, adr)
+        for state, adr in self._plugin_states:
+            _plugin_state(state, adr, self._cur, self._wind, self._wind_on)
 
     def drive_plugin(self, data: mujoco.MjData) -> "HullHydrodynamics":
         """Keep ``data``'s ``dockbench.hydrodynamics`` plugin state (the hulls' instances, ``envs.plugin``)
@@ -516,13 +533,12 @@ class HullHydrodynamics:
         from . import plugin
 
         adr = plugin.state_addresses(self.model, self.prefixes)
-        self._plugin_states = [*getattr(self, "_plugin_states", []), (data, adr)]
-        self._write_plugin_state(data, adr)
-        return self
-
-    def _write_plugin_state(self, data: mujoco.MjData, adr: np.ndarray) -> None:
-        # the same numbers the compiled kernel reads; zero wind is "no wind"
+        # data.plugin_state is a view of MjData's buffer, which MuJoCo never reallocates: held once,
+        # it saves the attribute lookup at every hand-off. The same numbers the compiled kernel
+        # reads; zero wind is "no wind".
+        self._plugin_states.append((data.plugin_state, adr))
         _plugin_state(data.plugin_state, adr, self._cur, self._wind, self._wind_on)
+        return self
 
     def reset(self, hulls=None) -> None:
         """Nothing to forget: the callback has no memory (exact acceleration solve). Kept for the env API."""

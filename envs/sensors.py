@@ -110,6 +110,20 @@ def _delay_line(measured, ring, steps, delay, obs):
             obs[i, j] = ring[i, shown, j]
 
 
+@numba.njit(cache=True, nogil=True)
+def _observe(noisy, measure, pool, used, rows, noise, pose, nu, true_obs, bias, berth, measured, ring, steps,
+             delay, obs):
+    """``ObservationModel.step`` in one call: take the noise (if ``noisy``), measure (if
+    ``measure``, else the true observation), delay. Returns how many pools were used up."""
+    empty = _take_noise(pool, used, rows, noise) if noisy else 0
+    if measure:
+        _measure(pose, nu, true_obs, noise, bias, berth, measured)
+    else:  # delay alone: the true observation, bit for bit
+        measured[:] = true_obs
+    _delay_line(measured, ring, steps, delay, obs)
+    return empty
+
+
 class ObservationModel:
     """The agent's observations of the hulls of one ``HarbourSimulation``: noise and delay.
 
@@ -172,6 +186,10 @@ class ObservationModel:
 
     def step(self, sensed: dict, steps: np.ndarray) -> np.ndarray:
         """The observation of every hull after a control step (``steps``: steps taken so far)."""
-        self._measure(sensed, self._rows)
-        _delay_line(self.measured, self.ring, steps, self.delay, self.obs)
+        # What reset's _measure and the delay line do, in one compiled call a step.
+        if _observe(self.noisy, self.noisy or self.heading_bias != 0.0, self.pool, self.used, self._rows, self.noise,
+                    sensed["pose"], sensed["nu"], sensed["obs"], self.bias, self.berth, self.measured, self.ring,
+                    steps, self.delay, self.obs):
+            for h in np.flatnonzero(self.used == self.POOL):
+                self._refill(int(h))
         return self.obs

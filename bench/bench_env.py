@@ -287,9 +287,12 @@ def main(argv: list[str] | None = None) -> int:
                         f"ceiling for the single env at 5 substeps: "
                         f"{compiled / 5:,.0f} steps/s"])
     # The hard variants against calm water, medians of interleaved runs.
+    # Vågen in calm water is the same harbour as VagenWeather without its gusts, noise and delay:
+    # the ratio to it is what those cost, apart from the other harbour's geometry.
     variant_ids = ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0")
     med, spread = _interleaved({"AsvDocking-v0": lambda: bench_single(seconds, args.seed),
-                                **{i: (lambda i=i: bench_variant(i, seconds, args.seed)) for i in variant_ids}},
+                                **{i: (lambda i=i: bench_variant(i, seconds, args.seed))
+                                   for i in (*variant_ids, "AsvDockingVagen-v0")}},
                                1 if args.quick else REPEATS)
     single = med["AsvDocking-v0"]
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
@@ -297,10 +300,16 @@ def main(argv: list[str] | None = None) -> int:
     # Weather draws, gusts, navigation noise and delay must cost little against calm water.
     for env_id in variant_ids:
         rate = med[env_id]
+        same_harbour = (f"; {rate / med['AsvDockingVagen-v0']:.2f}× AsvDockingVagen-v0 (calm, the same harbour)"
+                        if "Vagen" in env_id else "")
         rows.append([f"{env_id} single env (hard: gusts{', noise and delay' if 'Vagen' in env_id else ''}), "
                      f"env steps/s", f"{rate:,.0f}",
                      f"{rate / single:.2f}× calm (goal ≥ {GOAL_VARIANT}×: "
-                     f"{'PASS' if rate >= GOAL_VARIANT * single else 'FAIL'}); {spread(env_id)}"])
+                     f"{'PASS' if rate >= GOAL_VARIANT * single else 'FAIL'}){same_harbour}; {spread(env_id)}"])
+    rows.append(["AsvDockingVagen-v0 single env (the held-out harbour, calm), env steps/s",
+                 f"{med['AsvDockingVagen-v0']:,.0f}",
+                 f"{med['AsvDockingVagen-v0'] / single:.2f}× AsvDocking-v0: the harbour's own cost; "
+                 f"{spread('AsvDockingVagen-v0')}"])
     if compiled is not None:
         reference = bench_single(seconds, args.seed, compiled=False)
         rows.append(["AsvDocking-v0 single env, Python reference path, env steps/s", f"{reference:,.0f}",

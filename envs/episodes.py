@@ -502,5 +502,5 @@ class CompiledModels:
     def after_step(self, res: StepResult) -> None:
         """Every model's observation into ``res.obs`` where a sensor model reads it."""
         if self.sensed:
-            for k, (sl, ep) in enumerate(zip(self.slices, self.episodes)):
+            for sl, ep in zip(self.slices, self.episodes):
                 res.obs[sl] = ep.observe_step()

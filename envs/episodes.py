@@ -460,7 +460,7 @@ class CompiledModels:
                                                                                               for ep in episodes)))
         self.first_row = np.array([sl.start for sl in slices], dtype=np.int64)
         self.hooked = [k for k, ep in enumerate(episodes) if ep.has_step_hooks]
-        self.sensed = [k for k, ep in enumerate(episodes) if ep.sensors is not None]
+        self.sensed = any(ep.sensors is not None for ep in episodes)
         names = [name for name, _, _ in _kernels.CONTROL_ARRAYS]
         # obs comes from the sensor models where any model has one (after_step), else from the kernel.
         self._fields = [j for j, f in enumerate(StepResult._fields) if not (f == "obs" and self.sensed)]

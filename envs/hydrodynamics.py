@@ -504,15 +504,14 @@ class HullHydrodynamics:
         wind_speed=speed)`` does for all hulls, with the same products, without its general
         bookkeeping (the gusts change the wind of every hull at every control step)."""
         speed = np.asarray(speed, dtype=np.float64)
-        # In place: compiled callers (``_kernels.physics_step``) hold these arrays. The common case,
-        # one plugin state to drive, is one compiled call; the others hand off as set_disturbance does.
+        # In place: compiled callers (``_kernels.physics_step``) hold these arrays. The same call
+        # writes the first plugin state (the env's, usually the only one); the hand-off does the rest.
         states = self._plugin_states
-        state, adr = states[0] if len(states) == 1 else (self._no_state, self._no_adr)
+        state, adr = states[0] if states else (self._no_state, self._no_adr)
         if speed.shape != (self.n,) or not _wind_speeds_to_state(speed, self._speed_dir["wind"], self._unit["wind"],
                                                                   self._wind, self._wind_on, state, adr, self._cur):
             raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
-        if self._scalar or not hasattr(self, "callback") or len(states) > 1:
-            self._hand_off()  # the kernel has set wind_on
+        self._hand_off(written=1)  # the kernel has set wind_on
 
     def _publish(self) -> None:
         """Hand the new weather to every path that applies it."""
@@ -520,11 +519,12 @@ class HullHydrodynamics:
         np.greater(self._speed_dir["wind"][:, 0], 0.0, out=self._wind_on)
         self._hand_off()
 
-    def _hand_off(self) -> None:
-        """The weather arrays (wind_on included) to the scalar closure and the plugin states."""
+    def _hand_off(self, written: int = 0) -> None:
+        """The weather arrays (wind_on included) to the scalar closure and the plugin states, but
+        the first ``written`` of those, already up to date."""
         if self._scalar or not hasattr(self, "callback"):  # the closure holds the weather as floats
             self._build_scalar()
-        for state, adr in self._plugin_states:
+        for state, adr in self._plugin_states[written:]:
             _plugin_state(state, adr, self._cur, self._wind, self._wind_on)
 
     def drive_plugin(self, data: mujoco.MjData) -> "HullHydrodynamics":

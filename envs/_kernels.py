@@ -5,10 +5,11 @@ ctypes from inside numba, so no Python runs per hull or per obstacle: the
 Python loop cost ~18 µs a hull, this ~1-2 µs. The result is MuJoCo's
 distance, exactly (tests compare it against ``mujoco.mj_geomDistance``).
 
-``control_step`` does a whole control step the same way (commands, the
-physics substeps with the hydrodynamic forces between MuJoCo's C
-``mj_step1``/``mj_step2``, sensing, task), the same calls in the same order
-as the Python path, so the same trajectory to the bit (tests/envs/test_kernels.py).
+``control_step`` does a whole control step the same way (the variant's gusts
+and actuator faults, commands, the physics substeps with the hydrodynamic
+forces between MuJoCo's C ``mj_step1``/``mj_step2``, sensing, task, the
+sensor model), the same calls in the same order as the Python path, so the
+same trajectory to the bit (tests/envs/test_kernels.py).
 Functions that hold ctypes pointers are not cached by numba (compiled once per
 process, ~1-2 s; caching would also miss edits to the task and hydrodynamics
 kernels they inline, which live in other files).
@@ -259,8 +260,10 @@ if STEP_AVAILABLE:
     from numba import types as _nbtypes
     from numba.extending import intrinsic as _intrinsic
 
+    from . import sensors as _sensors
     from . import task as _task
-    from .hydrodynamics import _hull_forces
+    from . import weather as _weather
+    from .hydrodynamics import _hull_forces, wind_speeds_to_state
 
     @_intrinsic
     def _load_i32(typingctx, addr):
@@ -395,7 +398,34 @@ if STEP_AVAILABLE:
         terminated, truncated = C(_pointer(refs[53], b1), n), C(_pointer(refs[54], b1), n)
         reward = C(_pointer(refs[55], f8), n)
 
-        apply_commands(actions, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
+        # The variant's per-step parts, where it has them (``dims`` flags; absent parts have
+        # empty arrays): gusts and faults before the physics, the sensor model after the task,
+        # each the compiled form of what ``DockingEpisodes.step_python`` runs in Python, in its order.
+        gusts, fault, sensed = dims[13] != 0, dims[14], dims[15] != 0
+        if gusts:  # EpisodeWeather.before_step: the gusting wind of this step, to both physics paths
+            wind_speed = C(_pointer(refs[58], f8), n)
+            _weather.gust_kernel(C(_pointer(refs[56], f8), (n, 2)), C(_pointer(refs[57], f8), (n, dims[16])),
+                                 steps, wind_speed)
+            # Gusts on a drawn mean wind are finite and >= 0, so the speeds are always taken.
+            wind_speeds_to_state(wind_speed, C(_pointer(refs[59], f8), (n, 2)), C(_pointer(refs[60], f8), (n, 2)),
+                                 wind, wind_on, C(_pointer(refs[61], f8), dims[17]),
+                                 C(_pointer(refs[62], i8), dims[18]), cur)
+        # The step's own copy of the actions (the caller's stay as given), with ActuatorFaults.apply.
+        acts = C(_pointer(refs[65], f8), (n, 5))
+        for i in range(n):
+            for j in range(5):
+                acts[i, j] = actions[i, j]
+        if fault != 0:
+            side, angle = C(_pointer(refs[63], i8), n), C(_pointer(refs[64], f8), n)
+            half, angle_scale = scalars[5], scalars[6]
+            for i in range(n):
+                if fault == 1:  # half thrust: np.clip of the faulty pod's thrust action
+                    a = acts[i, side[i]]
+                    acts[i, side[i]] = -half if a < -half else (half if a > half else a)
+                else:  # stuck: the pod's angle action is its stuck angle
+                    acts[i, 3 + side[i]] = angle[i] / angle_scale
+
+        apply_commands(acts, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
                        slew_actadr, control_dt, slew_rate, commands)
         physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, forces, qpos, qvel, qfrc_actuator,
                      qfrc_applied, qfrc_passive, psi_adr, hydro_dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
@@ -406,10 +436,18 @@ if STEP_AVAILABLE:
               hull_radius, sensor_range, fromto, qpos, qvel, act, qpos_adr, dof_adr, az_qpos_adr, thrust_actadr,
               thrust_scale, berth, contact, d_o, p_o, obs, pose, nu_, berth_distance, speed, thrusters)
         _task.step_kernel(task_params, bounds, max_steps, steps, prev_d, berth_distance, obs[:, 2], speed, d_o,
-                          actions, contact, pose, terms, outcome, left_area, terminated, truncated, reward)
+                          acts, contact, pose, terms, outcome, left_area, terminated, truncated, reward)
         for i in range(n):
             prev_d[i] = berth_distance[i]
             done[i] = done[i] or terminated[i] or truncated[i]
+        if sensed:  # ObservationModel.step: noise, delay; the pools it used up are refilled in Python
+            pool, ring = dims[19], dims[23]
+            empty = C(_pointer(refs[73], i8), 1)
+            empty[0] = _sensors.step_kernel(
+                dims[21] != 0, dims[22] != 0, C(_pointer(refs[66], f8), (n, pool, 6)), C(_pointer(refs[67], i8), n),
+                np.arange(n), C(_pointer(refs[68], f8), (n, 6)), pose, nu_, obs, C(_pointer(refs[69], f8), n), berth,
+                C(_pointer(refs[70], f8), (n, 9)), C(_pointer(refs[71], f8), (n, ring, 9)), steps, dims[20],
+                C(_pointer(refs[72], f8), (n, 9)))
 
     @numba.njit(cache=False, nogil=True)
     def control_steps(refs, dims, scalars, actions, first_row, models, copies):
@@ -453,10 +491,49 @@ CONTROL_ARRAYS = (
     ("thrusters", "f8", ("n", 5)), ("task_params", "f8", ("nparam",)), ("bounds", "f8", (4,)),
     ("steps", "i8", ("n",)), ("prev_distance", "f8", ("n",)), ("done", "b1", ("n",)), ("commands", "f8", ("n", 5)),
     ("terms", "f8", ("n", 7)), ("outcome", "i1", ("n",)), ("left_area", "b1", ("n",)),
-    ("terminated", "b1", ("n",)), ("truncated", "b1", ("n",)), ("reward", "f8", ("n",)))
+    ("terminated", "b1", ("n",)), ("truncated", "b1", ("n",)), ("reward", "f8", ("n",)),
+    # the variant's parts (``hook_arrays``): gusts, faults, sensor model
+    ("gust_mean", "f8", ("n", 2)), ("gust", "f8", ("n", "gust_steps")), ("wind_speed", "f8", ("n",)),
+    ("wind_table", "f8", ("n", 2)), ("wind_unit", "f8", ("n", 2)), ("plugin_state", "f8", ("nstate",)),
+    ("plugin_adr", "i8", ("nadr",)), ("fault_side", "i8", ("n",)), ("fault_angle", "f8", ("n",)),
+    ("step_actions", "f8", ("n", 5)), ("noise_pool", "f8", ("n", "pool", 6)), ("noise_used", "i8", ("n",)),
+    ("noise", "f8", ("n", 6)), ("heading_bias", "f8", ("n",)), ("measured", "f8", ("n", 9)),
+    ("delay_ring", "f8", ("n", "ring", 9)), ("agent_obs", "f8", ("n", 9)), ("pools_empty", "i8", (1,)))
 CONTROL_DIMS = ("model_addr", "data_addr", "frame_skip", "max_steps", "n", "nq", "nv", "na", "nu", "ngeom", "nobst",
-                "nparam", "hydro_forces")
-CONTROL_SCALARS = ("contact_margin", "control_dt", "slew_rate", "hull_radius", "sensor_range")
+                "nparam", "hydro_forces", "gusts", "fault", "sensed", "gust_steps", "nstate", "nadr", "pool", "delay",
+                "noisy", "measure", "ring")
+CONTROL_SCALARS = ("contact_margin", "control_dt", "slew_rate", "hull_radius", "sensor_range", "half_thrust",
+                   "fault_angle_scale")
+FAULT_CODES = {"none": 0, "half_thrust": 1, "stuck": 2}  # the ``fault`` entry of ``dims``
+
+
+def hook_arrays(n: int, obs: np.ndarray, weather=None, faults=None, sensors=None) -> tuple[dict, dict, dict]:
+    """(arrays, dims, scalars) of ``control_step`` for a variant's per-step parts: ``weather``
+    (``EpisodeWeather``: its gusts), ``faults`` (``ActuatorFaults``), ``sensors``
+    (``ObservationModel``), each None where the variant has none, and then given empty arrays.
+    ``obs``: the sensed observation, which the agent sees where there is no sensor model."""
+    f8 = lambda *shape: np.zeros(shape)  # noqa: E731
+    i8 = lambda *shape: np.zeros(shape, dtype=np.int64)  # noqa: E731
+    arrays = dict(gust_mean=f8(n, 2), gust=f8(n, 0), wind_speed=f8(n), wind_table=f8(n, 2), wind_unit=f8(n, 2),
+                  plugin_state=f8(0), plugin_adr=i8(0), fault_side=i8(n), fault_angle=f8(n),
+                  step_actions=f8(n, 5), noise_pool=f8(n, 0, 6), noise_used=i8(n), noise=f8(n, 6),
+                  heading_bias=f8(n), measured=f8(n, 9), delay_ring=f8(n, 1, 9), agent_obs=obs, pools_empty=i8(1))
+    dims = dict(gusts=0, fault=0, sensed=0, gust_steps=0, nstate=0, nadr=0, pool=0, delay=0, noisy=0, measure=0)
+    scalars = dict(half_thrust=0.0, fault_angle_scale=1.0)
+    if weather is not None and weather.gusts:
+        arrays.update(weather.kernel_arrays())
+        dims.update(gusts=1, gust_steps=arrays["gust"].shape[1], nstate=arrays["plugin_state"].size,
+                    nadr=arrays["plugin_adr"].size)
+    if faults is not None:
+        arrays.update(faults.kernel_arrays())
+        dims.update(fault=FAULT_CODES[faults.fault])
+        scalars.update(faults.kernel_scalars())
+    if sensors is not None:
+        arrays.update(sensors.kernel_arrays())
+        dims.update(sensed=1, pool=arrays["noise_pool"].shape[1], delay=sensors.delay, noisy=int(sensors.noisy),
+                    measure=int(sensors.measures))
+    dims["ring"] = arrays["delay_ring"].shape[1]
+    return arrays, dims, scalars
 
 
 def control_refs(arrays: dict, dims: dict, scalars: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -292,7 +292,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         buf = np.empty(self._nbytes, dtype=np.uint8)
         res = self._result_in(buf)
         if self._compiled is not None:
-            acts, copies = self._compiled.before_step(a), self._copies.copy()
+            acts, copies = np.ascontiguousarray(a, dtype=np.float64), self._copies.copy()
             copies[:, 1] += buf.ctypes.data
 
             def share(i: int) -> None:
@@ -317,7 +317,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             for f in futures:
                 f.result()
         if self._compiled is not None:
-            self._compiled.after_step(res)
+            self._compiled.after_step()
         return res
 
     def _result_in(self, buf: np.ndarray) -> StepResult:

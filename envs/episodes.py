@@ -292,11 +292,15 @@ class DockingEpisodes:
         #: (refs, dims, scalars) of ``_kernels.control_step`` for this model; None without the kernels
         self.control = None
         if _kernels.STEP_AVAILABLE:
+            # The variant's gusts, faults and sensor model run inside the compiled step too: no
+            # Python around the kernel but the noise pools' refills (one step in 64).
+            # The kernel holds them by address: kept alive here (the parts' own arrays live in the parts).
+            self._hooks, dims, scalars = _kernels.hook_arrays(n, sim._sensed["obs"], weather, faults, sensors)
             self.control = _kernels.control_refs(
                 dict(sim.control_arrays, task_params=task.params, bounds=self.bounds, steps=self.steps,
-                     prev_distance=self.prev_distance, done=self.done, **self._out),
-                dict(sim.control_dims, max_steps=self.max_episode_steps, nparam=len(task.params)),
-                sim.control_scalars)
+                     prev_distance=self.prev_distance, done=self.done, **self._out, **self._hooks),
+                dict(sim.control_dims, max_steps=self.max_episode_steps, nparam=len(task.params), **dims),
+                dict(sim.control_scalars, **scalars))
 
     def reset(self, hulls: np.ndarray, rngs: list[np.random.Generator], starts=None, *,
               checked: bool = False) -> dict:
@@ -374,37 +378,34 @@ class DockingEpisodes:
         """``step`` without the copies: the result's arrays are reused, valid until the next step."""
         if not _kernels.STEP_AVAILABLE:
             return self.step_python(actions)
-        actions = self.before_step(actions)
         _kernels.control_step(*self.control, np.ascontiguousarray(actions, dtype=np.float64))
+        self.after_control()
         sensed, out = self.sim._sensed, self._out
-        return StepResult(self.observe_step(), out["reward"], out["terminated"], out["truncated"], out["terms"],
+        return StepResult(self.observation_now, out["reward"], out["terminated"], out["truncated"], out["terms"],
                           out["outcome"], out["left_area"], sensed["berth_distance"], out["commands"],
                           sensed["thrusters"], sensed["pose"], self.steps)
 
     @property
-    def has_step_hooks(self) -> bool:
-        """Whether a step runs Python of its own around the compiled control step (weather,
-        sensors or faults): ``before_step`` before it, ``observe_step`` after it."""
-        return self.weather is not None or self.sensors is not None or self.faults is not None
+    def observation_now(self) -> np.ndarray:
+        """(n, 9) the array that holds what the agent sees after a step: the sensor model's
+        reading, or the sensed state where the variant has none (``agent_obs`` of ``control``)."""
+        return self.sim._sensed["obs"] if self.sensors is None else self.sensors.obs
 
-    def before_step(self, actions: np.ndarray) -> np.ndarray:
-        """The step's weather (gusts) and the actions the thrusters get (faults); call it once,
-        right before the step's physics (``_kernels.control_step`` of ``control``)."""
-        if self.weather is not None:
-            self.weather.before_step(self.steps)
-        return actions if self.faults is None else self.faults.apply(actions)
-
-    def observe_step(self) -> np.ndarray:
-        """What the agent sees after the step: the sensed state, or the sensor model's reading of
-        it (noise, delay; drawn here, so call it once a step, after the physics)."""
-        sensed = self.sim._sensed
-        return sensed["obs"] if self.sensors is None else self.sensors.step(sensed, self.steps)
+    def after_control(self) -> None:
+        """Python's share of a step of ``_kernels.control_step`` (of ``control``), right after it:
+        fresh noise for the hulls whose pool the step used up."""
+        if self.sensors is not None and self.sensors.pools_empty[0]:
+            self.sensors.refill()
 
     def step_python(self, actions: np.ndarray):
-        """Reference for ``step``: one call per stage through the Python methods of the simulation."""
+        """Reference for ``step``: one call per stage through the Python methods of the simulation,
+        and the variant's parts (gusts, faults, sensor model) through theirs."""
         sim, task = self.sim, self.task
         n = sim.n
-        actions = self.before_step(actions)
+        if self.weather is not None:
+            self.weather.before_step(self.steps)
+        if self.faults is not None:
+            actions = self.faults.apply(actions)
         commands = sim.command_actions(np.ascontiguousarray(actions, dtype=np.float64), self.done)
         sim.step_python()
         self.steps += 1
@@ -429,8 +430,8 @@ class DockingEpisodes:
 
 
 # The compiled step's array (``_kernels.CONTROL_ARRAYS`` name) that holds each StepResult field
-# after ``DockingEpisodes.step_views`` (obs: the sensed state, before any sensor model).
-_RESULT_ARRAYS = StepResult(obs="obs", reward="reward", terminated="terminated", truncated="truncated",
+# after ``DockingEpisodes.step_views`` (obs: what the agent sees, ``observation_now``).
+_RESULT_ARRAYS = StepResult(obs="agent_obs", reward="reward", terminated="terminated", truncated="truncated",
                             terms="terms", outcome="outcome", left_area="left_area",
                             berth_distance="berth_distance", command="commands", thrusters="thrusters",
                             pose="pose", steps="steps")
@@ -443,8 +444,7 @@ class CompiledModels:
     ``_kernels.control_steps`` over a share of the models and copies each model's results into
     those rows from inside the kernel: a thread of the batched env makes one call a step, and
     no Python (which holds the GIL, so runs on one core at a time) comes between one model's
-    physics and the next. The models' weather and faults run before (``before_step``) and their
-    sensor models after (``after_step``), in Python, each from the model's own generators, so
+    physics and the next: each model's gusts, faults and sensor model run inside its step, so
     every model steps as its own ``step_views`` does, to the bit.
     """
 
@@ -459,48 +459,33 @@ class CompiledModels:
         self.refs, self.dims, self.scalars = (np.ascontiguousarray(np.stack(x)) for x in zip(*(ep.control
                                                                                               for ep in episodes)))
         self.first_row = np.array([sl.start for sl in slices], dtype=np.int64)
-        self.hooked = [k for k, ep in enumerate(episodes) if ep.has_step_hooks]
-        self.sensed = any(ep.sensors is not None for ep in episodes)
+        self.sensed = [ep for ep in episodes if ep.sensors is not None]  # those with Python after a step
         names = [name for name, _, _ in _kernels.CONTROL_ARRAYS]
-        # obs comes from the sensor models where any model has one (after_step), else from the kernel.
-        self._fields = [j for j, f in enumerate(StepResult._fields) if not (f == "obs" and self.sensed)]
-        self._sources = np.array([names.index(_RESULT_ARRAYS[j]) for j in self._fields], dtype=np.int64)
+        self._sources = np.array([names.index(source) for source in _RESULT_ARRAYS], dtype=np.int64)
         # Bytes per hull of each source: the destinations must match them (checked in ``copies``).
         self._row_bytes = np.array([np.dtype(dtype).itemsize * math.prod(shape[1:])
                                     for _, dtype, shape in (_kernels.CONTROL_ARRAYS[i] for i in self._sources)],
                                    dtype=np.int64)
 
-    def before_step(self, actions: np.ndarray) -> np.ndarray:
-        """(N, 5) float64 actions the kernel steps with: the models' faults applied, weather drawn."""
-        if not self.hooked:
-            return np.ascontiguousarray(actions, dtype=np.float64)
-        acts = np.array(actions, dtype=np.float64, order="C")
-        for k in self.hooked:
-            sl = self.slices[k]
-            acts[sl] = self.episodes[k].before_step(actions[sl])
-        return acts
-
     def copies(self, res: StepResult, base: int = 0) -> np.ndarray:
         """The kernel's copy list into ``res`` (C-contiguous, one row per hull, the models' dtypes),
         its destinations as byte offsets from address ``base``."""
-        rows = np.empty((len(self._fields), 3), dtype=np.int64)
+        rows = np.empty((len(res), 3), dtype=np.int64)
         rows[:, 0] = self._sources
-        for i, j in enumerate(self._fields):
-            a = res[j]
+        for i, a in enumerate(res):
             rows[i, 1] = a.ctypes.data - base
             rows[i, 2] = a.itemsize * (a.size // a.shape[0]) if a.flags.c_contiguous else -1
         if not np.array_equal(rows[:, 2], self._row_bytes):
-            bad = [StepResult._fields[j] for j, b, w in zip(self._fields, rows[:, 2], self._row_bytes) if b != w]
+            bad = [f for f, b, w in zip(StepResult._fields, rows[:, 2], self._row_bytes) if b != w]
             raise ValueError(f"StepResult fields {bad} do not match the compiled step's arrays "
                              "(C-contiguous, the same dtype and row shape)")
         return rows
 
     def step(self, actions: np.ndarray, models: np.ndarray, copies: np.ndarray) -> None:
-        """Step ``models`` (indices, in this order) with the rows of ``actions`` (from ``before_step``)."""
+        """Step ``models`` (indices, in this order) with the rows of ``actions`` ((N, 5) float64, C order)."""
         _kernels.control_steps(self.refs, self.dims, self.scalars, actions, self.first_row, models, copies)
 
-    def after_step(self, res: StepResult) -> None:
-        """Every model's observation into ``res.obs`` where a sensor model reads it."""
-        if self.sensed:
-            for sl, ep in zip(self.slices, self.episodes):
-                res.obs[sl] = ep.observe_step()
+    def after_step(self) -> None:
+        """Once all models have stepped: each one's Python share of the step (``after_control``)."""
+        for ep in self.sensed:
+            ep.after_control()

@@ -61,6 +61,14 @@ class ActuatorFaults:
             d.qpos[sim.az_qpos_adr[h, j]] = self.angle[h]
             d.act[sim.slew_actadr[h, j]] = self.angle[h]
 
+    def kernel_arrays(self) -> dict:
+        """The arrays of the compiled control step's fault (``_kernels.hook_arrays``), held by address."""
+        return dict(fault_side=self.side, fault_angle=self.angle)
+
+    def kernel_scalars(self) -> dict:
+        """The fault's constants for the compiled control step: the thrust limit and the angle scale."""
+        return dict(half_thrust=HALF_THRUST, fault_angle_scale=self._scale)
+
     def apply(self, actions: np.ndarray) -> np.ndarray:
         """The actions (n, 5) the thrusters get: a copy of ``actions`` with each hull's fault applied."""
         out = np.array(actions, dtype=np.float64)

@@ -340,11 +340,11 @@ try:  # compiled once per machine (cache=True); the pure-Python kernels are the 
     _hull_forces = _numba.njit(cache=True, nogil=True)(_hull_forces_kernel)
     _wind_speeds = _numba.njit(cache=True, nogil=True)(_wind_speeds_kernel)
     _plugin_state = _numba.njit(cache=True, nogil=True)(_plugin_state_kernel)
-    _wind_speeds_to_state = _numba.njit(cache=True, nogil=True)(_wind_speeds_to_state_kernel)
+    wind_speeds_to_state = _numba.njit(cache=True, nogil=True)(_wind_speeds_to_state_kernel)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     _hull_forces, _wind_speeds, _plugin_state = _hull_forces_kernel, _wind_speeds_kernel, _plugin_state_kernel
-    _wind_speeds_to_state = _wind_speeds_to_state_kernel
+    wind_speeds_to_state = _wind_speeds_to_state_kernel
     HAVE_NUMBA = False
 
 
@@ -413,6 +413,7 @@ class HullHydrodynamics:
         self._coef = np.zeros(15)  # damping, Coriolis remainder and wind coefficients (``_build_scalar``)
         self._plugin_states: list[tuple[np.ndarray, np.ndarray]] = []  # (d.plugin_state, hull addresses)
         self._no_state, self._no_adr = np.zeros(0), np.zeros(0, dtype=np.int64)
+        self._gusts_compiled = False  # gust_arrays handed out: a compiled step writes the wind
         self.set_disturbance(current_speed=current_speed, current_direction=current_direction,
                              wind_speed=wind_speed, wind_direction=wind_direction)
         self._installed = False
@@ -508,10 +509,23 @@ class HullHydrodynamics:
         # writes the first plugin state (the env's, usually the only one); the hand-off does the rest.
         states = self._plugin_states
         state, adr = states[0] if states else (self._no_state, self._no_adr)
-        if speed.shape != (self.n,) or not _wind_speeds_to_state(speed, self._speed_dir["wind"], self._unit["wind"],
+        if speed.shape != (self.n,) or not wind_speeds_to_state(speed, self._speed_dir["wind"], self._unit["wind"],
                                                                   self._wind, self._wind_on, state, adr, self._cur):
             raise ValueError(f"wind speeds must be {self.n} finite values >= 0 m/s, got {speed}")
         self._hand_off(written=1)  # the kernel has set wind_on
+
+    def gust_arrays(self) -> dict:
+        """What a compiled step needs to do ``set_wind_speeds`` itself (``wind_speeds_to_state``):
+        the wind's (speed, direction) table and its unit vectors, and the plugin state it writes
+        (the one MjData this applier drives; empty when the kernel applies the forces). Held by
+        address: the applier updates them in place. From then on it drives no further MjData."""
+        if len(self._plugin_states) > 1:
+            raise ValueError(f"the compiled gusts write one plugin state; this applier drives "
+                             f"{len(self._plugin_states)}")
+        self._gusts_compiled = True
+        state, adr = self._plugin_states[0] if self._plugin_states else (self._no_state, self._no_adr)
+        return dict(wind_table=self._speed_dir["wind"], wind_unit=self._unit["wind"], plugin_state=state,
+                    plugin_adr=adr)
 
     def _publish(self) -> None:
         """Hand the new weather to every path that applies it."""
@@ -532,6 +546,9 @@ class HullHydrodynamics:
         equal to this applier's weather: written now and on every ``set_disturbance``."""
         from . import plugin
 
+        if self._gusts_compiled and self._plugin_states:
+            raise ValueError("a compiled step already writes this applier's plugin state (gust_arrays): "
+                             "it cannot drive a second MjData")
         adr = plugin.state_addresses(self.model, self.prefixes)
         # data.plugin_state is a view of MjData's buffer, which MuJoCo never reallocates: held once,
         # it saves the attribute lookup at every hand-off. The same numbers the compiled kernel

@@ -111,7 +111,7 @@ def _delay_line(measured, ring, steps, delay, obs):
 
 
 @numba.njit(cache=True, nogil=True)
-def _observe(noisy, measure, pool, used, rows, noise, pose, nu, true_obs, bias, berth, measured, ring, steps,
+def step_kernel(noisy, measure, pool, used, rows, noise, pose, nu, true_obs, bias, berth, measured, ring, steps,
              delay, obs):
     """``ObservationModel.step`` in one call: take the noise (if ``noisy``), measure (if
     ``measure``, else the true observation), delay. Returns how many pools were used up."""
@@ -156,6 +156,23 @@ class ObservationModel:
         self.ring = np.zeros((n, self.delay + 1, 9))  # slot t % (delay + 1): measurement of step t
         self.obs = np.zeros((n, 9))  # what the agent sees now
         self._rows = np.arange(n)
+        self.pools_empty = np.zeros(1, dtype=np.int64)  # how many pools the last compiled step used up
+
+    @property
+    def measures(self) -> bool:
+        """Whether the observation is computed from a corrupted pose (else: the true one, delayed)."""
+        return self.noisy or self.heading_bias != 0.0
+
+    def kernel_arrays(self) -> dict:
+        """The arrays of the compiled control step's sensor model (``_kernels.hook_arrays``), held
+        by address; after a step that leaves ``pools_empty[0]`` above 0, call ``refill``."""
+        return dict(noise_pool=self.pool, noise_used=self.used, noise=self.noise, heading_bias=self.bias,
+                    measured=self.measured, delay_ring=self.ring, agent_obs=self.obs, pools_empty=self.pools_empty)
+
+    def refill(self) -> None:
+        """Draw new noise for every hull whose pool is used up."""
+        for h in np.flatnonzero(self.used == self.POOL):
+            self._refill(int(h))
 
     def draw(self, hull: int, rng: np.random.Generator) -> None:
         """Draw hull ``hull``'s episode from ``rng``: the heading bias, then the seed of its noise."""
@@ -173,8 +190,7 @@ class ObservationModel:
             self.measured[:] = sensed["obs"]
             return
         if self.noisy and _take_noise(self.pool, self.used, hulls, self.noise):
-            for h in np.flatnonzero(self.used == self.POOL):
-                self._refill(int(h))
+            self.refill()
         _measure(sensed["pose"], sensed["nu"], sensed["obs"], self.noise, self.bias, self.berth, self.measured)
 
     def reset(self, hulls: np.ndarray, sensed: dict) -> np.ndarray:
@@ -187,9 +203,8 @@ class ObservationModel:
     def step(self, sensed: dict, steps: np.ndarray) -> np.ndarray:
         """The observation of every hull after a control step (``steps``: steps taken so far)."""
         # What reset's _measure and the delay line do, in one compiled call a step.
-        if _observe(self.noisy, self.noisy or self.heading_bias != 0.0, self.pool, self.used, self._rows, self.noise,
+        if step_kernel(self.noisy, self.measures, self.pool, self.used, self._rows, self.noise,
                     sensed["pose"], sensed["nu"], sensed["obs"], self.bias, self.berth, self.measured, self.ring,
                     steps, self.delay, self.obs):
-            for h in np.flatnonzero(self.used == self.POOL):
-                self._refill(int(h))
+            self.refill()
         return self.obs

@@ -26,8 +26,9 @@ on the grid f_k = k Δf inside the band, Δf = 1 / max(600 s, episode duration),
 never repeats within an episode and its variance is Σ S(f_k) Δf ≈ ∫ S df (U₁₀ = 10 m/s: σ = 0.91 m/s;
 20 m/s: 2.35 m/s). The episode's wind speed at control step t is max(0, U₁₀ + v_g(t·dt)), held over
 the step (zero-order hold at the 4 Hz control rate, 8 samples per period of the band's top frequency)
-and applied before the step through ``HullHydrodynamics.set_disturbance(wind_speed=..., hulls=...)``,
-which reaches both physics paths (the compiled kernel's arrays and the engine plugin's state).
+and applied before the step, as ``HullHydrodynamics.set_wind_speeds`` sets it, to both physics paths
+(the compiled kernel's arrays and the engine plugin's state); the compiled control step does the
+same products itself (``gust_kernel``, ``kernel_arrays``), the Python path through ``before_step``.
 
 **Limits.** ``CURRENT_SPEED_LIMIT`` = 1.5 m/s and ``WIND_SPEED_LIMIT`` = 20 m/s are the suite's
 envelope. Why there: Gunnerus can push at most about 119 kN sideways without turning (bow tunnel
@@ -118,7 +119,7 @@ def gust_series(mean_speed: float, phases: np.ndarray, dt: float, n: int) -> np.
 
 
 @numba.njit(cache=True, nogil=True)
-def _gusting(mean_wind, gust, steps, out):
+def gust_kernel(mean_wind, gust, steps, out):
     """out[i] = max(mean speed + v_g of hull i's step ``steps[i]`` (the last past the end), 0), with
     numpy's maximum: it keeps a -0.0 and a NaN, as ``np.maximum(x, 0.0)`` does."""
     last = gust.shape[1] - 1
@@ -184,7 +185,13 @@ class EpisodeWeather:
 
     def wind_speed(self, steps: np.ndarray) -> np.ndarray:
         """(n,) wind speed (m/s) of each hull's control step ``steps`` (held at the last one past the end)."""
-        return _gusting(self.mean_wind, self.gust, np.asarray(steps, dtype=np.int64), self._speed)
+        return gust_kernel(self.mean_wind, self.gust, np.asarray(steps, dtype=np.int64), self._speed)
+
+    def kernel_arrays(self) -> dict:
+        """The arrays of the compiled control step's gusts (``_kernels.hook_arrays``), held by
+        address: the mean winds, the gust series, the speeds it writes, and the applier's
+        (``HullHydrodynamics.gust_arrays``)."""
+        return dict(gust_mean=self.mean_wind, gust=self.gust, wind_speed=self._speed, **self.sim.hydro.gust_arrays())
 
     def before_step(self, steps: np.ndarray) -> None:
         """Set every hull's gusting wind for the control step that follows ``steps`` steps."""

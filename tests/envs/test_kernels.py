@@ -83,6 +83,48 @@ def test_control_step_equals_python_path_bit_for_bit(n, disturbance):
     assert np.array_equal(fast_state, ref_state)
 
 
+@pytest.mark.parametrize("physics", ["kernel", "plugin"])
+@pytest.mark.parametrize("env_id", ["AsvDockingStorm-v0", "AsvDockingSensors-v0", "AsvDockingStuck-v0",
+                                    "AsvDockingHalfThrust-v0", "AsvDockingVagenWeather-v0"])
+def test_gusts_faults_and_sensors_inside_the_compiled_step_equal_their_python_parts(env_id, physics):
+    """The compiled step runs the variant's gusts, faults and sensor model itself; the Python
+    path runs ``EpisodeWeather``, ``ActuatorFaults`` and ``ObservationModel`` (the reference).
+    Same results to the bit over 150 steps of 3 hulls: pools used up and refilled (64 rows),
+    the delay line wrapped, episodes ended and reset with their new weather and faults."""
+    import envs
+    from envs import plugin
+
+    if physics == "plugin" and not plugin.AVAILABLE:
+        pytest.skip("the engine plugin is not built")
+    config = DockingConfig.from_kwargs(**envs.VARIANTS[env_id])
+    fast, ref = (config.build(3, physics) for _ in range(2))
+    for ep in (fast, ref):
+        ep.reset(np.arange(3), [np.random.default_rng(h) for h in range(3)])
+    rng = np.random.default_rng(1)
+    given, resets = [], 0
+    for k in range(150):
+        a = rng.uniform(-1, 1, (3, 5))
+        given.append(a.copy())
+        got, want = fast.step(a), ref.step_python(a)
+        assert np.array_equal(a, given[-1])  # the caller's actions are not the faulted ones
+        for name, x, y in zip(got._fields, got, want):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f"step {k}: {name} differs"
+        ended = np.arange(3) if k == 99 else np.flatnonzero(fast.done)  # and every hull, after 100 steps
+        if ended.size:
+            resets += ended.size
+            for ep in (fast, ref):
+                ep.reset(ended, [np.random.default_rng(100 + k + int(h)) for h in ended])
+    assert resets >= 3
+    if fast.sensors is not None:
+        assert fast.sensors.delay > 0 or fast.sensors.noisy
+        np.testing.assert_array_equal(fast.sensors.used, ref.sensors.used)
+    if fast.weather is not None:
+        np.testing.assert_array_equal(fast.sim.hydro._wind, ref.sim.hydro._wind)
+        assert np.any(fast.weather._speed != fast.weather.mean_wind[:, 0])  # gusts moved the wind
+    if physics == "plugin":
+        np.testing.assert_array_equal(fast.sim.data.plugin_state, ref.sim.data.plugin_state)
+
+
 def test_physics_step_equals_step_python_and_sees_disturbance_changes():
     """``set_disturbance`` after construction reaches the compiled step (arrays updated in place)."""
     sims = [DockingConfig().build(1).sim for _ in range(3)]

@@ -168,6 +168,30 @@ def _batched_rate(n: int, seconds: float, seed: int, hulls_per_model: int, physi
     return rate
 
 
+def bench_mixed(n: int, seconds: float, seed: int, threads: int, mixed: bool = True,
+                hulls_per_model: int = 16) -> float:
+    """Vessel-steps/s (wall clock) of the generalist's training env: ``n`` vessels in models of
+    ``hulls_per_model``, each model one of the training variants (``LEVELS`` without the held-out ids), or with
+    ``mixed=False`` all in calm water (``AsvDocking-v0``)."""
+    import envs
+
+    ids = [i for lv in ("easy", "medium", "hard") for i in envs.LEVELS[lv] if i not in envs.HELD_OUT]
+    vec = envs.make_mixed_vec(n, ids if mixed else ["AsvDocking-v0"], threads=threads, hulls_per_model=hulls_per_model)
+    vec.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
+    state = {"k": 0}
+
+    def run():
+        for _ in range(10):
+            k = state["k"] = (state["k"] + 1) % 50
+            vec.step(actions[k])
+        return 10 * n
+
+    rate = _rate(run, seconds, time.perf_counter)
+    vec.close()
+    return rate
+
+
 def bench_plugin_physics(seconds: float, nsim: int = 64) -> dict:
     """Physics steps/s of models/xml/scene.xml under plain MuJoCo with the engine plugin: mj_step on one
     MjData, and ``mujoco.batch`` over ``nsim`` copies on 1 and 2 threads (wall clock). None where the
@@ -364,6 +388,18 @@ def main(argv: list[str] | None = None) -> int:
                          f"{hpm} hulls per model, vessel-steps/s", f"{rate:,.0f}",
                          f"{'wall clock; ' if threads > 1 else ''}{rate / kernel:.2f}× the compiled-kernel path "
                          f"(32 per model, 1 thread){goal}; {spread(f'plugin {threads}')}"])
+    # The generalist's training env (its gusts, noise, delay and faults run inside each model's
+    # compiled step) against the same vessels in calm water, both on 2 threads.
+    hpm_mix = 2 if args.quick else 16
+    n_mix = 10 * hpm_mix
+    med, spread = _interleaved({k: (lambda k=k: bench_mixed(n_mix, seconds, args.seed, threads=2, mixed=k == "mix",
+                                                           hulls_per_model=hpm_mix))
+                                for k in ("calm", "mix")}, 1 if args.quick else REPEATS)
+    rows.append([f"batched env, {n_mix} vessels, all in calm water, 2 threads, vessel-steps/s",
+                 f"{med['calm']:,.0f}", f"wall clock; {spread('calm')}"])
+    rows.append([f"batched env, {n_mix} vessels, the ten training variants (the generalist's env), 2 threads, "
+                 "vessel-steps/s", f"{med['mix']:,.0f}",
+                 f"wall clock; {med['mix'] / med['calm']:.2f}× calm water; {spread('mix')}"])
     cheetah = bench_half_cheetah(seconds, args.seed)
     if cheetah is not None:
         rows.append(["HalfCheetah-v5 (gymnasium), env steps/s", f"{cheetah:,.0f}",

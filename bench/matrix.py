@@ -693,11 +693,14 @@ def _goals_md(rows: list[dict]) -> list[str]:
     sizes = sorted({int(_num(r["max_leaves"])) for r in judged})
     table: dict = {}
     for r in judged:
-        key = (r["env_id"], method_of(r), family_of(r), r["rounds"], r["max_depth"], r["min_samples_leaf"])
+        # The setting's id without its leaves: rows read back from cells.csv hold text where rows
+        # computed in this run hold numbers, and the two must fall in one group.
+        key = tuple(p for p in setting_id(r).split("|") if not (p.startswith("L") and p[1:].isdigit()))
         table.setdefault(key, {}).setdefault(int(_num(r["max_leaves"])), []).append(r)
     body = []
-    for key, by_size in table.items():
-        line = [key[0], key[1], key[2]]
+    for by_size in table.values():
+        r0 = next(iter(by_size.values()))[0]
+        line = [r0["env_id"], method_of(r0), family_of(r0)]
         for size in sizes:
             g = by_size.get(size)
             if not g:

@@ -314,6 +314,22 @@ def test_a_consistent_small_difference_is_not_a_tie(tmp_path, quick):
         mx.compare_cells(tmp_path, rows[0]["cell"], rows[3]["cell"])
 
 
+def test_goals_table_groups_seeds_read_back_with_seeds_computed_now():
+    """A resumed matrix summarises rows read from cells.csv (text) beside rows computed in this run
+    (numbers): the seeds of one setting make one line of the goals table, not one line per origin."""
+    def row(seed, as_text):
+        r = {"env_id": "AsvDocking-v0", "seed": seed, "method": "viper", "family": "lmt", "rounds": 6,
+             "max_leaves": 16, "max_depth": None, "min_samples_leaf": 50, "n_leaves": 16, "depth_max": 5,
+             "crash_gap_points": 1.5, "crash_gap_lo": 0.5, "crash_gap_hi": 2.5, "dock_gap_points": -1.5,
+             "dock_gap_lo": -2.5, "dock_gap_hi": -0.5}
+        r["cell"] = mx.cell_id(r)
+        return {k: ("none" if v is None else str(v)) for k, v in r.items()} if as_text else r
+
+    rows = [row(0, True), row(1, True), row(2, False)]
+    lines = [ln for ln in "\n".join(mx._goals_md(rows)).splitlines() if ln.startswith("| AsvDocking-v0")]
+    assert len(lines) == 1 and "mean of 3 seeds" in lines[0], lines
+
+
 def test_small_tree_goals_judge_each_cell_by_its_size_class():
     """The class is the smallest that the tree's leaves and deepest leaf fit; PASS needs the whole
     interval (for ≤ 16 leaves: the point ≤ +1 and the upper end ≤ +2), within noise the point only."""

@@ -148,11 +148,9 @@ def bench_batched(n: int, seconds: float, seed: int, hulls_per_model: int = 32, 
         _kernels.STEP_AVAILABLE = available
 
 
-def _batched_rate(n: int, seconds: float, seed: int, hulls_per_model: int, physics: str = "kernel",
-                  threads: int = 1) -> float:
-    from envs.batched import AsvDockingVectorEnv
-
-    vec = AsvDockingVectorEnv(n, hulls_per_model=hulls_per_model, physics=physics, threads=threads)
+def _vec_rate(vec, seconds: float, seed: int, clock) -> float:
+    """Vessel-steps per second of ``clock`` of a batched env under uniform random actions; closes it."""
+    n = vec.num_envs
     vec.reset(seed=seed)
     actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
     state = {"k": 0}
@@ -163,9 +161,17 @@ def _batched_rate(n: int, seconds: float, seed: int, hulls_per_model: int, physi
             vec.step(actions[k])
         return 10 * n
 
-    rate = _rate(run, seconds, time.process_time if threads == 1 else time.perf_counter)
+    rate = _rate(run, seconds, clock)
     vec.close()
     return rate
+
+
+def _batched_rate(n: int, seconds: float, seed: int, hulls_per_model: int, physics: str = "kernel",
+                  threads: int = 1) -> float:
+    from envs.batched import AsvDockingVectorEnv
+
+    vec = AsvDockingVectorEnv(n, hulls_per_model=hulls_per_model, physics=physics, threads=threads)
+    return _vec_rate(vec, seconds, seed, time.process_time if threads == 1 else time.perf_counter)
 
 
 def bench_mixed(n: int, seconds: float, seed: int, threads: int, mixed: bool = True,
@@ -177,19 +183,7 @@ def bench_mixed(n: int, seconds: float, seed: int, threads: int, mixed: bool = T
 
     ids = [i for lv in ("easy", "medium", "hard") for i in envs.LEVELS[lv] if i not in envs.HELD_OUT]
     vec = envs.make_mixed_vec(n, ids if mixed else ["AsvDocking-v0"], threads=threads, hulls_per_model=hulls_per_model)
-    vec.reset(seed=seed)
-    actions = np.random.default_rng(seed).uniform(-1, 1, (50, n, 5)).astype(np.float32)
-    state = {"k": 0}
-
-    def run():
-        for _ in range(10):
-            k = state["k"] = (state["k"] + 1) % 50
-            vec.step(actions[k])
-        return 10 * n
-
-    rate = _rate(run, seconds, time.perf_counter)
-    vec.close()
-    return rate
+    return _vec_rate(vec, seconds, seed, time.perf_counter)
 
 
 def bench_plugin_physics(seconds: float, nsim: int = 64) -> dict:

@@ -118,11 +118,18 @@ class TreeController:
             raise ValueError(f"a docking tree maps 9 observations to 5 outputs, got "
                              f"{getattr(tree, 'n_features_in_', '?')} → {getattr(tree, 'n_outputs_', '?')}")
         self.tree, self.target, self.name = tree, target, name
+        from lmt import LinearModelTree
+
+        self._lmt = isinstance(tree, LinearModelTree)
 
     def __call__(self, obs) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float64)
+        x = np.ascontiguousarray(obs, dtype=np.float64)
         one = x.ndim == 1
-        y = self.tree.predict(x.reshape(1, -1) if one else x)
+        x = x.reshape(1, -1) if one else x
+        # The env's observations are finite (9,) or (B, 9) rows: a linear model tree predicts them
+        # without scikit-learn's per-call validation (check_input=False), other models validate.
+        fast = self._lmt and x.ndim == 2 and x.shape[1] == 9 and np.isfinite(x).all()
+        y = self.tree.predict(x, check_input=False) if fast else self.tree.predict(x)
         a = actions_from_outputs(y, self.target).astype(np.float32)
         return a[0] if one else a
 

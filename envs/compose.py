@@ -33,7 +33,9 @@ collide and hull-hull and quay-quay pairs never do.
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import copy
 import math
 from pathlib import Path
 from typing import Any, Sequence
@@ -357,8 +359,41 @@ def build_spec(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs:
     return spec
 
 
+# Composing a scene (n hull copies attached to one spec, their keyframes merged, the harbour's
+# meshes added) costs 50-90 ms a model, and rollouts, start draws and evaluations build the same
+# few scenes again and again. build_scene keeps the last compiled models by their arguments and
+# hands out copies (mj_copyModel, under 1 ms): callers edit their model (envs.vessel writes the
+# actuator parameters), and a copy has the same bits as a fresh compile.
+_SCENES: "collections.OrderedDict[tuple, tuple[Harbour, mujoco.MjModel]]" = collections.OrderedDict()
+_SCENES_KEPT = 16
+
+
+def _scene_key(harbour, n_hulls, kwargs: dict) -> tuple | None:
+    """Cache key of build_scene's arguments, or None when they cannot key it (then no cache).
+    A Harbour object keys by identity (the cache keeps it alive, so its id is not reused); the
+    vessel file by path, size and modification time."""
+    try:
+        h = get_harbour(harbour)
+    except ValueError:
+        return None
+    vessel = Path(kwargs.get("vessel_xml") or VESSEL_XML)
+    try:
+        st = vessel.stat()
+    except OSError:
+        return None
+    rest = tuple(sorted((k, tuple(v) if isinstance(v, (list, tuple)) else v)
+                        for k, v in kwargs.items() if k != "vessel_xml"))
+    key = (id(h), n_hulls, str(vessel.resolve()), st.st_size, st.st_mtime_ns, rest)
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
 def build_scene(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs: Any) -> mujoco.MjModel:
-    """Compile vessel(s) + harbour into an MjModel.
+    """Compile vessel(s) + harbour into an MjModel (a new model each call; the last few
+    compiled scenes are kept and copied, see ``_SCENES``).
 
     Args:
         harbour: a :class:`~envs.harbour.Harbour` or a registry name
@@ -375,7 +410,18 @@ def build_scene(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs
 
     Raises ValueError (never TypeError) for unknown arguments or bad values.
     """
-    return compile_spec(build_spec(harbour, n_hulls, **kwargs))
+    key = _scene_key(harbour, n_hulls, kwargs)
+    hit = _SCENES.get(key) if key is not None else None
+    if hit is None:
+        model = compile_spec(build_spec(harbour, n_hulls, **kwargs))
+        if key is None:
+            return model
+        hit = _SCENES[key] = (get_harbour(harbour), model)
+        while len(_SCENES) > _SCENES_KEPT:
+            _SCENES.popitem(last=False)
+    else:
+        _SCENES.move_to_end(key)
+    return copy.copy(hit[1])
 
 
 def obstacle_geom_ids(model: mujoco.MjModel) -> np.ndarray:

@@ -409,14 +409,30 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
         self.intercept_ = np.ascontiguousarray(self.intercept_, dtype=np.float64)
 
     # ------------------------------------------------------------ inference
-    def _X(self, X):
+    def _X(self, X, check_input: bool = True):
+        if not check_input:
+            # The caller vouches for X; only what the compiled loops need to stay in bounds
+            # is checked (scikit-learn's check_input contract: validation costs ~0.4 ms a call,
+            # more than predicting a few hundred rows).
+            if not hasattr(self, "_nodes"):
+                check_is_fitted(self)
+            if not (isinstance(X, np.ndarray) and X.dtype == np.float64 and X.ndim == 2
+                    and X.shape[1] == self.n_features_in_ and X.flags.c_contiguous):
+                raise ValueError(f"with check_input=False, X must be a C-contiguous float64 array of shape "
+                                 f"(n, {self.n_features_in_}), got {type(X).__name__} "
+                                 f"{getattr(X, 'dtype', '')} {getattr(X, 'shape', '')}")
+            return X
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64, order="C")
         return X
 
-    def predict(self, X):
-        """Eq. 7 in the leaf of each row: (n,) if fitted on 1-D Y, else (n, k)."""
-        X = self._X(X)
+    def predict(self, X, check_input: bool = True):
+        """Eq. 7 in the leaf of each row: (n,) if fitted on 1-D Y, else (n, k).
+
+        ``check_input=False`` skips scikit-learn's validation (as its trees allow) for a caller
+        that passes a C-contiguous float64 (n, n_features_in_) array; NaN or inf rows are then
+        the caller's to exclude."""
+        X = self._X(X, check_input)
         out = np.empty((X.shape[0], self.n_outputs_))
         _ex.predict_rows(X, self._nodes, self._thr, self.coef_, self.intercept_, out)
         return out[:, 0] if self._y_1d else out

@@ -65,12 +65,14 @@ def _reference(module, x):
     return np.array(out, dtype=np.float32)
 
 
-@pytest.mark.parametrize("symlog,action_map", [(False, "env"), (True, "thrust_linear")])
-def test_bits_equal_a_plain_float32_evaluation_in_the_same_order(symlog, action_map):
+@pytest.mark.parametrize("symlog,action_map,hidden", [(False, "env", 12), (True, "thrust_linear", 12),
+                                                       (False, "thrust_linear", 14)])
+def test_bits_equal_a_plain_float32_evaluation_in_the_same_order(symlog, action_map, hidden):
     """IEEE 754 rounds each +, ×, ÷ exactly, so the same order gives the same bits (tanh and
     log1p are rounded from float64, where they agree with libm to ~1e-16: a tie within that
-    is improbable enough for 40 rows × 5 outputs)."""
-    module = _module(12, symlog, action_map)
+    is improbable enough for 40 rows × 5 outputs). The layers take their inputs four at a
+    time: 9 and 14 inputs leave one and two for the remainder loop."""
+    module = _module(hidden, symlog, action_map)
     x = _obs(40)
     got = ExactForward(module)(x)
     want = np.stack([_reference(module, row) for row in x])

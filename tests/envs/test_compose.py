@@ -310,3 +310,23 @@ def test_build_works_while_a_python_callback_is_installed():
         assert calls  # and still active for stepping
     finally:
         mujoco.set_mjcb_passive(previous)
+
+
+def test_built_scenes_are_cached_as_independent_copies_of_the_same_bits():
+    """build_scene keeps compiled scenes and hands out copies: each call's model is its own (a
+    caller's edit never reaches the next call) and has the bits of a fresh compile."""
+
+    def model_bytes(m):
+        buf = np.zeros(mujoco.mj_sizeModel(m), dtype=np.uint8)
+        mujoco.mj_saveModel(m, None, buf)
+        return buf.tobytes()
+
+    kw = dict(n_hulls=3, current=(0.4, 1.0), wind=(8.0, -0.5))
+    first = compose.build_scene("trondheim", **kw)
+    first.actuator_gainprm[0, 0] += 1.0  # a caller's edit
+    second = compose.build_scene("trondheim", **kw)
+    assert second is not first and second.actuator_gainprm[0, 0] != first.actuator_gainprm[0, 0]
+    fresh = compose.compile_spec(compose.build_spec("trondheim", **kw))
+    assert model_bytes(second) == model_bytes(fresh)
+    other = compose.build_scene("trondheim", n_hulls=3, current=(0.5, 1.0), wind=(8.0, -0.5))
+    assert model_bytes(other) != model_bytes(second)  # another argument, another scene

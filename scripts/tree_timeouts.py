@@ -86,16 +86,25 @@ def main(argv: list[str] | None = None) -> int:
         leaves = sorted({leaf for r in rows for leaf in r["last_leaves"]})
         held = {leaf: sum(leaf in r["last_leaves"] for r in rows) for leaf in leaves}
         dist = np.array([r["distance_m"] for r in rows])
+        # How fast each driver moves inside those leaves' boxes, over all its states there.
+        speed = {}
+        for who, r in (("tree", ro), ("policy", ro_p)):
+            x = np.ascontiguousarray(r.obs, dtype=np.float64)
+            inside, v = tree.apply(x), np.hypot(x[:, 3], x[:, 4])
+            speed[who] = {str(leaf): round(float(np.median(v[inside == leaf])), 3) if np.any(inside == leaf) else None
+                          for leaf in leaves}
         report["trees"][str(path)] = {"outcomes": {k: int(np.sum(ro.outcome_names() == k)) for k in
                                                    ("docked", "crashed", "timeout")},
                                       "timeouts_where_the_policy_docks": rows, "leaves_held": held,
-                                      "leaf_rules": {str(leaf): leaf_rule(tree, leaf) for leaf in leaves}}
+                                      "leaf_rules": {str(leaf): leaf_rule(tree, leaf) for leaf in leaves},
+                                      "median_speed_in_leaf_m_s": speed}
         if len(rows):
             top = max(held, key=held.get)
             print(f"{path}: {len(rows)} timeouts where the policy docks; final distance median {np.median(dist):.0f} m "
                   f"({dist.min():.0f}-{dist.max():.0f} m), {int(np.sum(dist <= 10))} within 10 m; speed median "
                   f"{np.median([r['speed_m_s'] for r in rows]):.2f} m/s; leaf {top} in the last {LAST} steps of "
-                  f"{held[top]}: {leaf_rule(tree, top)}")
+                  f"{held[top]}: {leaf_rule(tree, top)}; median speed there: tree {speed['tree'][str(top)]} m/s, "
+                  f"policy {speed['policy'][str(top)]} m/s")
         else:
             print(f"{path}: no timeouts where the policy docks")
     if args.out is not None:

@@ -190,7 +190,7 @@ def test_a_matrix_with_rules_and_a_rule_column_resumes_as_failed_lmt(axes, tmp_p
         mx.MatrixSpec.from_dict({"name": "x", "rules": ["failed", "all"]})
 
 
-@pytest.mark.parametrize("name", ["small-trees", "ppo-leaves"])
+@pytest.mark.parametrize("name", ["small-trees", "ppo-leaves", "timing-s0-L16"])
 def test_committed_matrices_keep_their_cells_and_summary(name):
     """Their spec.json (``rules``) gives the cells.csv's ids, and the summary is the committed summary.md to the
     character (for one written before them: less the family column, "rule" for "method", no goals table)."""
@@ -243,3 +243,22 @@ def test_committed_matrices_keep_their_cells_and_summary(name):
 def test_bad_axes_are_refused_by_name(bad, match):
     with pytest.raises(ValueError, match=match):
         mx.MatrixSpec(name="x", **{**AXES, **bad})
+
+
+def test_timing_run_reproduces_the_small_trees_cells():
+    """The timing run recomputed six small-trees cells in a fresh directory at a later revision:
+    every score column must equal the small-trees row (the cells are a function of the code's
+    arithmetic, the policy and the starts; only timings and the revision may differ)."""
+    timing, small = COMMITTED / "timing-s0-L16" / "cells.csv", COMMITTED / "small-trees" / "cells.csv"
+    if not (timing.exists() and small.exists()):
+        pytest.skip("the committed matrices are not in this checkout")
+    rows = {r["cell"]: r for r in mx.read_cells(small)}
+    timed = mx.read_cells(timing)
+    assert len(timed) == 6
+    free = {"fit_wall_s", "fit_cpu_s", "latency_one_us", "latency_batch_us", "git_revision", "cell_s",
+            "method", "family", "n_params"}  # the last three: blank in rows written before those columns
+    for r in timed:
+        old = rows[r["cell"]]
+        same = [k for k in r if k not in free and k in old]
+        assert len(same) > 50
+        assert {k: r[k] for k in same} == {k: old[k] for k in same}, r["cell"]

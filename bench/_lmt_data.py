@@ -115,12 +115,14 @@ def default_lineartree_plan(samples, leaves, goal_leaves):
 # provenance
 # --------------------------------------------------------------------------
 def git_state() -> dict:
-    """The commit (``rev``, what cached rows are matched on), whether the tree differs
-    from it (``dirty``: untracked files count) and whether the benchmark's own code does;
-    ``revision`` is ``common.provenance.git_revision()``, which names uncommitted code too."""
+    """The commit (``rev``), whether the code differs from it (``dirty``: by the rule of
+    ``common.provenance.git_revision``, every tracked file but ``results/``, so that results
+    written by the same regeneration do not count) and whether the benchmark's own code does
+    (untracked files too); ``revision`` is ``git_revision()``, which names uncommitted code
+    by a hash of its diff."""
     revision = git_revision()
     here = git_changes(*BENCHMARK_CODE)
-    return {"rev": revision.partition("+")[0], "revision": revision, "dirty": bool(git_changes()),
+    return {"rev": revision.partition("+")[0], "revision": revision, "dirty": "+dirty" in revision,
             "dirty_benchmark_code": bool(here), "dirty_files_benchmark_code": here[:50]}
 
 

@@ -212,8 +212,7 @@ def write_report(runner: Runner, extrap, goals, out: Path, command: str, machine
     md = [f"# LMT benchmark{' (quick mode: tiny sizes, not the real numbers)' if s.quick else ''}",
           "",
           f"- command: `{command}`",
-          f"- date: {started} (UTC start), git {runner.rev['rev']}"
-          f"{' (dirty)' if runner.rev['dirty'] else ''}"
+          f"- date: {started} (UTC start), git {runner.rev['revision']}"
           f"{'; lmt/ or bench_lmt code differs from it' if runner.rev['dirty_benchmark_code'] else ' (lmt/ and bench_lmt code clean)' if runner.rev['dirty'] else ''}",
           f"- seed {s.seed}; target MLP 9→400→400→5 (ReLU, ReLU, tanh), torch default init after "
           f"manual_seed({s.seed}) (Σ|w| = {runner.data.mlp_checksum:.4f}); inputs U[-1,1]^9; "

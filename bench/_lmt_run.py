@@ -51,7 +51,7 @@ class Runner:
         out = compute()
         out.pop("_model", None)
         out.update({"name": name, "group": group,
-                    "computed": {"rev": self.rev["rev"], "dirty": self.rev["dirty"],
+                    "computed": {"rev": self.rev["rev"], "revision": self.rev["revision"], "dirty": self.rev["dirty"],
                                  "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                                  "wall_s": time.perf_counter() - t0,
                                  "loadavg_1min_before_after": [la0, os.getloadavg()[0]]}})

@@ -414,8 +414,7 @@ class LinearModelTree(RegressorMixin, BaseEstimator):
             # The caller vouches for X; only what the compiled loops need to stay in bounds
             # is checked (scikit-learn's check_input contract: validation costs ~0.4 ms a call,
             # more than predicting a few hundred rows).
-            if not hasattr(self, "_nodes"):
-                check_is_fitted(self)
+            check_is_fitted(self)
             if not (isinstance(X, np.ndarray) and X.dtype == np.float64 and X.ndim == 2
                     and X.shape[1] == self.n_features_in_ and X.flags.c_contiguous):
                 raise ValueError(f"with check_input=False, X must be a C-contiguous float64 array of shape "

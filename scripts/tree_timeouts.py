@@ -19,24 +19,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 LAST = 200  # steps before the time limit whose leaves are listed
 
 
-def leaf_rule(tree, leaf: int) -> str:
-    """The path from the root to ``leaf`` as 'feature <= t and …' (observation units)."""
-    import numpy as np
-
+def leaf_rule(tree, x) -> str:
+    """The box of the leaf that state x falls in: the tests on its path, 'feature <= t and …'."""
     from envs.episodes import OBS_NAMES
 
-    left, right, feat, thr = tree.children_left_, tree.children_right_, tree.feature_, tree.threshold_
-    parent = {}
-    for n in range(len(left)):
-        if left[n] >= 0:
-            parent[int(left[n])] = (n, "<=")
-            parent[int(right[n])] = (n, ">")
-    node, path = int(np.flatnonzero(tree.node_leaf_ == leaf)[0]), []
-    while node in parent:
-        up, op = parent[node]
-        path.append(f"{OBS_NAMES[feat[up]]} {op} {thr[up]:.4g}")
-        node = up
-    return " and ".join(reversed(path)) or "the root"
+    return " and ".join(f"{OBS_NAMES[r.feature]} {r.op} {r.threshold:.4g}" for r in tree.decision_rules(x)) or "the root"
 
 
 def timeouts(tree, ro, ro_policy) -> list[dict]:
@@ -87,23 +74,25 @@ def main(argv: list[str] | None = None) -> int:
         held = {leaf: sum(leaf in r["last_leaves"] for r in rows) for leaf in leaves}
         dist = np.array([r["distance_m"] for r in rows])
         # How fast each driver moves inside those leaves' boxes, over all its states there.
-        speed = {}
+        speed, state_in = {}, {}
         for who, r in (("tree", ro), ("policy", ro_p)):
             x = np.ascontiguousarray(r.obs, dtype=np.float64)
             inside, v = tree.apply(x), np.hypot(x[:, 3], x[:, 4])
             speed[who] = {str(leaf): round(float(np.median(v[inside == leaf])), 3) if np.any(inside == leaf) else None
                           for leaf in leaves}
+            if who == "tree":  # a state of each held leaf (the timeouts put the tree in every one)
+                state_in = {leaf: x[np.flatnonzero(inside == leaf)[0]] for leaf in leaves}
         report["trees"][str(path)] = {"outcomes": {k: int(np.sum(ro.outcome_names() == k)) for k in
                                                    ("docked", "crashed", "timeout")},
                                       "timeouts_where_the_policy_docks": rows, "leaves_held": held,
-                                      "leaf_rules": {str(leaf): leaf_rule(tree, leaf) for leaf in leaves},
+                                      "leaf_rules": {str(leaf): leaf_rule(tree, state_in[leaf]) for leaf in leaves},
                                       "median_speed_in_leaf_m_s": speed}
         if len(rows):
             top = max(held, key=held.get)
             print(f"{path}: {len(rows)} timeouts where the policy docks; final distance median {np.median(dist):.0f} m "
                   f"({dist.min():.0f}-{dist.max():.0f} m), {int(np.sum(dist <= 10))} within 10 m; speed median "
                   f"{np.median([r['speed_m_s'] for r in rows]):.2f} m/s; leaf {top} in the last {LAST} steps of "
-                  f"{held[top]}: {leaf_rule(tree, top)}; median speed there: tree {speed['tree'][str(top)]} m/s, "
+                  f"{held[top]}: {leaf_rule(tree, state_in[top])}; median speed there: tree {speed['tree'][str(top)]} m/s, "
                   f"policy {speed['policy'][str(top)]} m/s")
         else:
             print(f"{path}: no timeouts where the policy docks")

@@ -316,6 +316,8 @@ def training_dwell_box(e: EnvConfig) -> tuple[float, float, float]:
 
 
 AUTOCAST_BF16_CHOICES = ("auto", True, False)
+ENV_PHYSICS_CHOICES = ("auto", "plugin", "kernel")
+COLLECTOR_IMPLS = ("lean", "torchrl")
 
 
 @dataclass
@@ -328,6 +330,13 @@ class CollectorConfig:
     # MuJoCo models the env steps at once, each on its own thread (AsvDockingVectorEnv
     # ``threads``); None: every core this process may use. Any count gives the same data.
     env_threads: int | None = None
+    # Who applies the water forces in the env's step: "plugin" (the MuJoCo engine plugin),
+    # "kernel" (the compiled kernel) or "auto" (the plugin where it is built). The same bits.
+    env_physics: str = "auto"
+    # "lean": agents.collect.LeanCollector, one TensorDict per batch; "torchrl": TorchRL's own
+    # Collector, which gives the same batches bit for bit (tested) at a few ms more per step
+    # (bench_ppo's baseline row).
+    impl: str = "lean"
 
 
 @dataclass
@@ -437,6 +446,8 @@ class TrainConfig:
         need(c.collector.env_threads is None or (isinstance(c.collector.env_threads, int)
                                                  and c.collector.env_threads >= 1),
              "collector.env_threads", "null (all cores) or an integer >= 1")
+        need(c.collector.env_physics in ENV_PHYSICS_CHOICES, "collector.env_physics", ", ".join(ENV_PHYSICS_CHOICES))
+        need(c.collector.impl in COLLECTOR_IMPLS, "collector.impl", ", ".join(COLLECTOR_IMPLS))
         need(c.optim.threads >= 1, "optim.threads", "integer >= 1")
         bf16 = c.optim.autocast_bf16
         need(any(type(bf16) is type(v) and bf16 == v for v in AUTOCAST_BF16_CHOICES), "optim.autocast_bf16",

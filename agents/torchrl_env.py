@@ -46,16 +46,18 @@ class ActionMap(Transform):
 
 def make_vec_env(num_envs: int, env_id: str = "AsvDocking-v0", kwargs: dict | None = None,
                  task: dict | None = None, autoreset_mode=AutoresetMode.DISABLED, threads: int | None = None,
-                 mix: list[str] | None = None):
+                 mix: list[str] | None = None, physics: str = "auto"):
     """The batched env with DockingConfig ``kwargs`` and DockingTask overrides ``task``, stepping
-    its models on ``threads`` threads (None: the cores this process may use). ``mix``: ids whose
-    settings the models take in turn (``envs.make_mixed_vec``) instead of ``env_id``'s."""
+    its models on ``threads`` threads (None: the cores this process may use) with ``physics``
+    (``AsvDockingVectorEnv``'s). ``mix``: ids whose settings the models take in turn
+    (``envs.make_mixed_vec``) instead of ``env_id``'s."""
     kwargs = dict(kwargs or {})
     if task:
         kwargs["task"] = task_lib.DockingTask(**task)
     if mix:
-        return envs.make_mixed_vec(num_envs, mix, autoreset_mode=autoreset_mode, threads=threads, **kwargs)
-    return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, threads=threads, **kwargs)
+        return envs.make_mixed_vec(num_envs, mix, autoreset_mode=autoreset_mode, threads=threads, physics=physics,
+                                   **kwargs)
+    return envs.make_vec(num_envs, env_id, autoreset_mode=autoreset_mode, threads=threads, physics=physics, **kwargs)
 
 
 def slip_regions(harbour, depth: float = 160.0, *, named: bool = False) -> list:
@@ -94,10 +96,10 @@ class AsvDockingTorchEnv(EnvBase):
 
     def __init__(self, num_envs: int, env_id: str = "AsvDocking-v0", *, kwargs: dict | None = None,
                  task: dict | None = None, device: str = "cpu", threads: int | None = None,
-                 mix: list[str] | None = None):
+                 mix: list[str] | None = None, physics: str = "auto"):
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.env_id = env_id
-        self.vec = make_vec_env(num_envs, env_id, kwargs, task, threads=threads, mix=mix)
+        self.vec = make_vec_env(num_envs, env_id, kwargs, task, threads=threads, mix=mix, physics=physics)
         self._task = task_lib.DockingTask(**(task or {}))
         self._box: tuple[float, float, float] | None = None  # training docking box (set_training_box)
         self._slip_mask: np.ndarray | None = None  # vessels that start behind the piers (set_slip_starts)

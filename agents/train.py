@@ -28,7 +28,8 @@ one), ``best_policy.pt``, ``curve.png``; a tree run writes ``tree.json``, ``tree
 ``best_tree.json`` in place of the policy files.
 
 Threads: ``OMP_WAIT_POLICY=PASSIVE`` is set before torch is imported (on shared cores
-torch's busy-waiting threads collapse); ``collector.threads`` torch threads while
+torch's busy-waiting threads collapse), with a short spin for the learner's parallel ops
+(``common.threads.learner_wait``); ``collector.threads`` torch threads while
 collecting, ``optim.threads`` while optimising (``agents.device``).
 """
 
@@ -36,9 +37,10 @@ from __future__ import annotations
 
 import os
 
-from common.threads import passive_wait
+from common.threads import learner_wait, passive_wait
 
-passive_wait()  # before torch is imported: it counts only then
+learner_wait()  # before torch is imported: they count only then
+passive_wait()
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402

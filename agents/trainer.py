@@ -107,6 +107,7 @@ class Trainer:
         # The training env may dock only in a tighter box (env.train_box_*); evaluation uses env.task.
         self.base_env = AsvDockingTorchEnv(cfg.env.num_envs, cfg.env.env_id, kwargs=cfg.env.kwargs.overrides(),
                                            task=training_task(cfg.env), threads=cfg.collector.env_threads,
+                                           physics=cfg.collector.env_physics,
                                            mix=training_ids(cfg.env) if cfg.env.mix else None)
         if cfg.env.train_dwell_steps:
             self.base_env.set_dwell(cfg.env.train_dwell_steps, training_dwell_box(cfg.env))
@@ -192,9 +193,16 @@ class Trainer:
         """``self.collector``: endless batches of ``frames_per_batch`` (the run loop stops it).
         ``agents.collect.LeanCollector`` gives TorchRL ``Collector``'s batches, bit for bit, with
         one TensorDict per batch instead of several per step."""
+        fpb = self.cfg.collector.frames_per_batch
+        if self.cfg.collector.impl == "torchrl":
+            from torchrl.collectors import Collector
+
+            self.collector = Collector(self.env, self.actor, frames_per_batch=fpb, total_frames=-1,
+                                       auto_register_policy_transforms=False)
+            return
         from .collect import LeanCollector
 
-        self.collector = LeanCollector(self.env, self.actor, self.cfg.collector.frames_per_batch)
+        self.collector = LeanCollector(self.env, self.actor, fpb)
 
     def _init_progress(self, warm) -> None:
         """Frame and batch counts, wall time, evaluation history of a new run (a warm start

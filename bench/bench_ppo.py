@@ -19,14 +19,17 @@ from __future__ import annotations
 
 import os
 
-from common.threads import compute_threads, passive_wait, set_threads
+from common.threads import compute_threads, learner_wait, passive_wait, set_threads
 
+learner_wait()  # as dockbench train: both before torch is imported
 passive_wait()
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -36,6 +39,25 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from common.paths import output  # noqa: E402
+
+
+# The collection path before the engine plugin, the env's thread pool and the lean collector,
+# measured in the same run: the denominator of the collection factor.
+BASELINE = ("TorchRL, the collection before the engine plugin (TorchRL's Collector, compiled kernel, "
+            "env on 1 thread)")
+COLLECTION_GOAL = 1.7  # x the baseline's collection frames/s: the batched env's own gain from the plugin's threads
+
+
+def paired_ratio(runs: dict[str, list[dict]], num: str, den: str, key: str, label: str, goal: float) -> str:
+    """A goal line for num / den of ``key``, paired by round (the two ran minutes apart): the
+    median of the rounds' ratios with their range; met when every round meets the goal,
+    within noise when only the median does ("" when either row is absent)."""
+    if num not in runs or den not in runs:
+        return ""
+    ratios = sorted(a[key] / b[key] for a, b in zip(runs[num], runs[den]))
+    med = statistics.median(ratios)
+    verdict = "met" if ratios[0] >= goal else "within noise" if med >= goal else "not met"
+    return (f"{label}: {med:.2f}x (rounds {ratios[0]:.2f}-{ratios[-1]:.2f}x; goal ≥ {goal}x: {verdict}).\n\n")
 
 
 def torchrl_run(frames: int, overrides: list[str], eval_episodes: int, seed: int, warmup_batches: int = 1) -> dict:
@@ -68,10 +90,38 @@ def torchrl_run(frames: int, overrides: list[str], eval_episodes: int, seed: int
             "eval_return": ev["return"]}
 
 
-def learner_floor(repeats: int = 60) -> dict:
+# The defaults again in a child process whose idle OpenMP threads sleep at once (no spin
+# before they sleep): what common.threads.learner_wait changes, in the same run.
+NO_SPIN = ("TorchRL defaults, idle OpenMP threads sleeping at once (GOMP_SPINCOUNT=0: "
+           "OMP_WAIT_POLICY=PASSIVE alone)")
+
+
+def torchrl_run_child(frames: int, overrides: list[str], eval_episodes: int, seed: int, env: dict) -> dict:
+    """``torchrl_run`` in a fresh interpreter with ``env`` added to its environment (thread
+    settings count only before torch loads)."""
+    code = ("import json, sys; from bench.bench_ppo import torchrl_run; "
+            "print('RESULT ' + json.dumps(torchrl_run(*json.loads(sys.argv[1]))))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps([frames, overrides, eval_episodes, seed])],
+                         env={**os.environ, **env}, capture_output=True, text=True, check=True)
+    return json.loads(next(line for line in out.stdout.splitlines() if line.startswith("RESULT "))[7:])
+
+
+def median_of(runs: list[dict]) -> dict:
+    """One row from repeats of a configuration: the median of each timing (with the end-to-end
+    range), the first run's outcomes (a configuration trains the same bits every time)."""
+    row = dict(runs[0])
+    for k in ("fps", "collect_fps", "collect_share", "optim_us_per_sample_epoch"):
+        row[k] = statistics.median(r[k] for r in runs)
+    row["fps_range"] = [min(r["fps"] for r in runs), max(r["fps"] for r in runs)]
+    row["repeats"] = [{k: r[k] for k in ("fps", "collect_fps", "optim_us_per_sample_epoch")} for r in runs]
+    return row
+
+
+def learner_floor(bf16: bool, repeats: int = 60) -> dict:
     """µs per sample-epoch of the bare learner arithmetic: the recipe's actor and critic as plain
     torch MLPs (same shapes, ReLU), forward, backward and Adam on one minibatch, on the
-    learner's threads. No PPO loss, no TensorDict: what no PPO implementation can go below."""
+    learner's threads, with the defaults' precision (``bf16``: the matmuls under bf16
+    autocast). No PPO loss, no TensorDict: what no PPO implementation can go below."""
     from torch import nn
 
     from agents.config import TrainConfig
@@ -89,7 +139,9 @@ def learner_floor(repeats: int = 60) -> dict:
     x = torch.randn(c.optim.minibatch_size, d)
 
     def step():
-        loss = actor(x).square().mean() + critic(x).square().mean()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            a, v = actor(x).float(), critic(x).float()
+        loss = a.square().mean() + v.square().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -103,7 +155,7 @@ def learner_floor(repeats: int = 60) -> dict:
         times.append(time.perf_counter() - t0)
     per = float(np.min(times)) / c.optim.minibatch_size  # a floor: the fastest of the repeats
     flops = 6 * sum(p.numel() for p in [*actor.parameters(), *critic.parameters()] if p.dim() == 2)
-    return {"us_per_sample_epoch": per * 1e6, "gflops": flops / per / 1e9, "threads": c.optim.threads,
+    return {"us_per_sample_epoch": per * 1e6, "gflops": flops / per / 1e9, "threads": c.optim.threads, "bf16": bf16,
             "minibatch": c.optim.minibatch_size, "epochs": c.optim.epochs,
             "max_fps_if_collection_free": 1.0 / (per * c.optim.epochs)}
 
@@ -184,6 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=None, help="frames per configuration (default 10 batches: 163840)")
     p.add_argument("--eval-episodes", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeats", type=int, default=3,
+                   help="runs of every configuration, interleaved; rows give medians (default 3)")
     p.add_argument("--no-sb3", action="store_true")
     p.add_argument("--out", default=str(output("results", "ppo")))
     args = p.parse_args(argv)
@@ -193,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     frames = args.frames or (2 * fpb if args.quick else 10 * fpb)
     if frames < 2 * fpb:
         raise SystemExit(f"--frames must be >= 2 batches ({2 * fpb}): the first batch is not timed")
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
     ev_n = 8 if args.quick else args.eval_episodes
     from agents.train import cpu_bf16_capabilities, resolve_autocast_bf16
 
@@ -202,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     variants = [(f"TorchRL (defaults: 128 vessels x 128 steps, env on {min(-(-cfg0.env.num_envs // 16), compute_threads())} threads, "
                  f"policy 1 thread, {learner}, bf16 {'on' if bf16 else 'off'})", []),
                 ("TorchRL, env on 1 thread (as before the thread pool)", ["collector.env_threads=1"]),
+                (BASELINE, ["collector.impl=torchrl", "collector.env_physics=kernel", "collector.env_threads=1"]),
                 ("TorchRL, learn 1 thread", ["optim.threads=1"]),
                 ("TorchRL, bf16 off (fp32 learner)" if bf16 else None, ["optim.autocast_bf16=false"]),
                 ("TorchRL, 64 vessels x 128 steps (minibatch 1024)",
@@ -211,50 +268,66 @@ def main(argv: list[str] | None = None) -> int:
     variants = [(name, ov) for name, ov in variants if name is not None]
     if args.quick:
         variants = variants[:1]
-    results = []
+    sb3_name = "Stable-Baselines3 PPO (same env/net/settings, 2 threads)"
+    runs: dict[str, list[dict]] = {}
+    overrides = dict(variants)
     # Untimed warm-up: numba kernels of the env, MuJoCo model compilation and torch's first
     # kernels otherwise land in whichever configuration runs first.
     torchrl_run(2 * fpb, ["logging.eval_episodes=2"], 2, args.seed)
-    for name, ov in variants:
-        r = torchrl_run(frames, ov, ev_n, args.seed)
-        results.append({"name": name, "overrides": ov, **r})
-        print(json.dumps(results[-1]), flush=True)
-    if not args.no_sb3:
-        r = sb3_run(frames, ev_n, args.seed, threads=2)
-        results.append({"name": "Stable-Baselines3 PPO (same env/net/settings, 2 threads)", "overrides": [], **r})
-        print(json.dumps(results[-1]), flush=True)
-    floor = learner_floor()
+    # Round-robin repeats: a slow spell of a shared machine lands in every configuration's
+    # spread instead of in one configuration's row.
+    for rep in range(args.repeats):
+        for name, ov in variants:
+            runs.setdefault(name, []).append(torchrl_run(frames, ov, ev_n, args.seed))
+            print(json.dumps({"name": name, "repeat": rep, **runs[name][-1]}), flush=True)
+        if not args.quick:
+            runs.setdefault(NO_SPIN, []).append(torchrl_run_child(frames, [], ev_n, args.seed, {"GOMP_SPINCOUNT": "0"}))
+            overrides[NO_SPIN] = []
+            print(json.dumps({"name": NO_SPIN, "repeat": rep, **runs[NO_SPIN][-1]}), flush=True)
+        if not args.no_sb3:
+            runs.setdefault(sb3_name, []).append(sb3_run(frames, ev_n, args.seed, threads=2))
+            overrides[sb3_name] = []
+            print(json.dumps({"name": sb3_name, "repeat": rep, **runs[sb3_name][-1]}), flush=True)
+    results = [{"name": name, "overrides": overrides[name], **median_of(rs)} for name, rs in runs.items()]
+    floor = learner_floor(bf16)
     print(json.dumps({"learner_floor": floor}), flush=True)
-    header = ["configuration", "frames/s end to end", "collection frames/s", "collection share",
+    header = ["configuration", "frames/s end to end (range)", "collection frames/s", "collection share",
               "learner µs/sample-epoch", f"success ({ev_n} starts)", "crash", "timeout"]
-    rows = [[r["name"], f"{r['fps']:.0f}", f"{r['collect_fps']:.0f}", f"{100 * r['collect_share']:.0f} %",
+    rows = [[r["name"], f"{r['fps']:.0f} ({r['fps_range'][0]:.0f}-{r['fps_range'][1]:.0f})", f"{r['collect_fps']:.0f}", f"{100 * r['collect_share']:.0f} %",
              f"{r['optim_us_per_sample_epoch']:.1f}", f"{r['success']:.2f}", f"{r['crash']:.2f}", f"{r['timeout']:.2f}"]
             for r in results]
     table = markdown_table(header, rows)
     prov = provenance(["python", "-m", "bench.bench_ppo", *(sys.argv[1:] if argv is None else argv)], seed=args.seed,
-                      frames_per_configuration=frames, load_average=os.getloadavg())
+                      frames_per_configuration=frames, repeats=args.repeats, load_average=os.getloadavg())
     out = Path(args.out)
     stem = "bench_ppo_quick" if args.quick else "bench_ppo"
     write_json(out / f"{stem}.json", {**prov, "results": results, "learner_floor": floor})
     cpu = prov["machine"]["cpu"]
-    sb3 = next((r for r in results if r["name"].startswith("Stable-Baselines3")), None)
-    ratio = (f"TorchRL (defaults) / SB3, end to end: {results[0]['fps'] / sb3['fps']:.2f}x "
-             f"(goal ≥ 1.5x: {'met' if results[0]['fps'] >= 1.5 * sb3['fps'] else 'not met'}).\n\n") if sb3 else ""
+    sb3 = next((r for r in results if r["name"] == sb3_name), None)
+    default = variants[0][0]
+    ratio = paired_ratio(runs, default, sb3_name, "fps", "TorchRL (defaults) / SB3, end to end", 1.5)
+    ratio += paired_ratio(runs, default, BASELINE, "collect_fps",
+                          "Collection, defaults / the collection before the engine plugin", COLLECTION_GOAL)
+    ratio += paired_ratio(runs, NO_SPIN, default, "optim_us_per_sample_epoch",
+                          "Learner µs per sample-epoch, threads sleeping at once / the defaults' short spin "
+                          "(above 1: the spin is faster)", 1.0)
     md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n"
           f"CPU: {cpu['model']} ({', '.join(cpu['isa'])}), {prov['machine']['cpus']} cores. {bf16_line}.\n\n"
           f"{table}\n\n{ratio}"
           f"What bounds it: the bare learner arithmetic (the same actor and critic as plain torch MLPs, "
           f"forward + backward + Adam on a {floor['minibatch']}-sample minibatch, {floor['threads']} threads, "
-          f"no PPO loss) takes {floor['us_per_sample_epoch']:.1f} µs per sample-epoch "
+          f"{'bf16 autocast' if floor['bf16'] else 'fp32'} as the defaults, no PPO loss) takes {floor['us_per_sample_epoch']:.1f} µs per sample-epoch "
           f"({floor['gflops']:.0f} GFLOP/s in the 6·params·samples count of a dense MLP's matmuls). With "
           f"{floor['epochs']} epochs, even free collection would cap end to end at "
           f"{floor['max_fps_if_collection_free']:.0f} frames/s"
           + (f" = {floor['max_fps_if_collection_free'] / sb3['fps']:.2f}x SB3" if sb3 else "") + ".\n\n"
           f"Each configuration trains {frames} frames from scratch after an untimed warm-up run "
-          f"(first batch excluded from timing); configurations run one after another, so load from "
-          f"other processes on the 2 shared cores differs between rows; "
-          f"success = deterministic policy on {ev_n} fixed starts after those frames.\n"
-          f"Load average at the end (other helpers share the 2 cores): {os.getloadavg()[0]:.1f}.\n\n"
+          f"(first batch excluded from timing), {args.repeats} time{'s' if args.repeats != 1 else ''}, "
+          f"the configurations taking turns; each row is the median of its runs (end to end: with "
+          f"their range), so a slow spell of the shared machine widens every row's range instead of "
+          f"moving one row; success = deterministic policy on {ev_n} fixed starts after those frames "
+          f"(the same in every run of a configuration).\n"
+          f"Load average at the end: {os.getloadavg()[0]:.1f}.\n\n"
           f"Command: `{prov['command']}`  \nSeed: {args.seed}  \nGit revision: {prov['git_revision']}  \n"
           f"Date: {prov['date_utc']}\n")
     write_atomic(out / f"{stem}.md", md)

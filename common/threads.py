@@ -18,6 +18,21 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NU
                "VECLIB_MAXIMUM_THREADS")
 
 
+#: Spins an idle OpenMP thread of the PPO learner makes before it sleeps: about 0.1 ms
+#: (libgomp counts roughly 100 000 spins a millisecond).
+LEARNER_SPINCOUNT = 10_000
+
+
+def learner_wait() -> None:
+    """``GOMP_SPINCOUNT`` (unless set) for a process whose multi-threaded torch work runs alone
+    on its cores: the PPO learner. It overrides ``OMP_WAIT_POLICY=PASSIVE``'s zero spins: a
+    minibatch is a few hundred short parallel ops, and waking sleeping threads for each one
+    cost the learner about a fifth of its time (``results/ppo/bench_ppo.md`` measures both).
+    Bounded, so that a process sharing the cores loses at most ~0.1 ms per op. Counts only
+    before torch is imported."""
+    os.environ.setdefault("GOMP_SPINCOUNT", str(LEARNER_SPINCOUNT))
+
+
 def passive_wait() -> None:
     """``OMP_WAIT_POLICY=PASSIVE`` unless set; it counts only before torch is imported."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

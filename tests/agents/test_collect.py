@@ -15,18 +15,11 @@ from agents.curriculum import apply_start_schedule  # noqa: E402
 BATCHES = 5  # 5 x 64 steps per vessel: past the quick config's 200-step episodes, so resets happen
 
 
-def _torchrl_collector(self):
-    from torchrl.collectors import Collector
-
-    self.collector = Collector(self.env, self.actor, frames_per_batch=self.cfg.collector.frames_per_batch,
-                               total_frames=-1, auto_register_policy_transforms=False)
-
-
-def _batches(cfg, tmp_path, monkeypatch, oracle: bool):
-    with monkeypatch.context() as m:
-        if oracle:
-            m.setattr(trainer_lib.Trainer, "_build_collector", _torchrl_collector)
-        tr = trainer_lib.Trainer(cfg, tmp_path / ("oracle" if oracle else "lean"))
+def _batches(cfg, tmp_path, oracle: bool):
+    if oracle:  # TorchRL's own Collector over the same env and actor, on the compiled-kernel physics
+        cfg = cfg.override(["collector.impl=torchrl", "collector.env_physics=kernel"])
+    tr = trainer_lib.Trainer(cfg, tmp_path / ("oracle" if oracle else "lean"))
+    assert type(tr.collector).__name__ == ("Collector" if oracle else "LeanCollector")
     out = []
     it = iter(tr.collector)
     for k in range(BATCHES):
@@ -41,10 +34,10 @@ def _batches(cfg, tmp_path, monkeypatch, oracle: bool):
 
 
 @pytest.mark.parametrize("overrides", [[], ["env.action_map=env"]], ids=["recipe", "env-action-map"])
-def test_lean_batches_equal_torchrl_collector(tmp_path, monkeypatch, overrides):
+def test_lean_batches_equal_torchrl_collector(tmp_path, overrides):
     cfg = quick_config().override(["optim.threads=1", "logging.tensorboard=false", *overrides])
-    want = _batches(cfg, tmp_path, monkeypatch, oracle=True)
-    got = _batches(cfg, tmp_path, monkeypatch, oracle=False)
+    want = _batches(cfg, tmp_path, oracle=True)
+    got = _batches(cfg, tmp_path, oracle=False)
     keys = list(ROOT_KEYS) + [("next", k) for k in NEXT_KEYS]
     resets = 0
     for b, (w, g) in enumerate(zip(want, got)):

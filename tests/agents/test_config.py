@@ -126,6 +126,8 @@ def test_bad_overrides_name_the_field_and_the_allowed_values(bad, match):
     ('env.kwargs.berth="nope"', "berth must be None .* or one of"),
     ('env.kwargs.actuator_fault="melted"', "actuator_fault must be one of"),
     ("env.kwargs.wind_speed_range=[0, 5]", "wind_speed_range and wind_direction_range go together"),
+    ("collector.env_physics=numba", "collector.env_physics = 'numba' is invalid; allowed: auto, plugin, kernel"),
+    ("collector.impl=sync", "collector.impl = 'sync' is invalid; allowed: lean, torchrl"),
 ])
 def test_kwargs_are_checked_against_the_variants_docking_config(bad, match):
     cfg = TrainConfig().override([bad])

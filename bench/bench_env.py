@@ -270,16 +270,26 @@ def bench_variant(env_id: str, seconds: float, seed: int) -> float:
     return _env_rate(AsvDockingEnv(**envs.VARIANTS[env_id]), seconds, seed)
 
 
-def _interleaved(measures: dict, repeats: int) -> tuple[dict, Callable[[str], str]]:
+def _interleaved(measures: dict, repeats: int) -> tuple[dict, Callable[[str], str], dict]:
     """Each of ``measures`` (name → rate function) ``repeats`` times, interleaved: the median rate of
-    each, and a note of its spread. Single 2 s runs on a shared 2-vCPU machine vary by more than
+    each, a note of its spread, and the runs (name → rates, round by round). Single 2 s runs on a shared 2-vCPU machine vary by more than
     the ratio goals' margins (up to 1.6x on 2 threads)."""
     runs = {k: [] for k in measures}
     for _ in range(repeats):
         for k, fn in measures.items():
             runs[k].append(fn())
     med = {k: float(np.median(v)) for k, v in runs.items()}
-    return med, lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}"
+    return med, lambda k: f"median of {len(runs[k])}: {min(runs[k]):,.0f}-{max(runs[k]):,.0f}", runs
+
+
+def paired_ratio(runs: dict, num: str, den: str, goal: float) -> str:
+    """``num / den`` paired by round of ``_interleaved`` (the two ran seconds apart): the median
+    of the rounds' ratios with their range, and the goal: PASS when every round meets it, within
+    noise when only the median does."""
+    ratios = sorted(a / b for a, b in zip(runs[num], runs[den]))
+    med = float(np.median(ratios))
+    verdict = "PASS" if ratios[0] >= goal else "within noise" if med >= goal else "FAIL"
+    return f"{med:.2f}× (rounds {ratios[0]:.2f}-{ratios[-1]:.2f}×; goal ≥ {goal:g}×: {verdict})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -308,10 +318,10 @@ def main(argv: list[str] | None = None) -> int:
     # Vågen in calm water is the same harbour as VagenWeather without its gusts, noise and delay:
     # the ratio to it is what those cost, apart from the other harbour's geometry.
     variant_ids = ("AsvDockingStorm-v0", "AsvDockingVagenWeather-v0")
-    med, spread = _interleaved({"AsvDocking-v0": lambda: bench_single(seconds, args.seed),
-                                **{i: (lambda i=i: bench_variant(i, seconds, args.seed))
-                                   for i in (*variant_ids, "AsvDockingVagen-v0")}},
-                               1 if args.quick else REPEATS)
+    med, spread, _ = _interleaved({"AsvDocking-v0": lambda: bench_single(seconds, args.seed),
+                                   **{i: (lambda i=i: bench_variant(i, seconds, args.seed))
+                                      for i in (*variant_ids, "AsvDockingVagen-v0")}},
+                                  1 if args.quick else REPEATS)
     single = med["AsvDocking-v0"]
     rows.append(["AsvDocking-v0 single env, env steps/s", f"{single:,.0f}",
                  f"goal ≥ {GOAL_SINGLE:,}: {'PASS' if single >= GOAL_SINGLE else 'FAIL'}; {spread('AsvDocking-v0')}"])
@@ -363,32 +373,38 @@ def main(argv: list[str] | None = None) -> int:
         # measured beside them, medians of interleaved runs.
         configs = {"kernel": dict(hulls_per_model=32, physics="kernel", threads=1),
                    "plugin 32": dict(hulls_per_model=32, physics="plugin", threads=1),
+                   "kernel default": dict(hulls_per_model=hpm, physics="kernel", threads=1),
                    "plugin 1": dict(hulls_per_model=hpm, physics="plugin", threads=1),
                    "plugin 2": dict(hulls_per_model=hpm, physics="plugin", threads=2)}
-        med, spread = _interleaved({k: (lambda kw=kw: bench_batched(n_env, seconds, args.seed, **kw))
-                                    for k, kw in configs.items()}, 1 if args.quick else REPEATS)
+        med, spread, runs = _interleaved({k: (lambda kw=kw: bench_batched(n_env, seconds, args.seed, **kw))
+                                          for k, kw in configs.items()}, 1 if args.quick else REPEATS)
         kernel = med["kernel"]
         rows.append([f"batched env, {n_env} vessels, compiled kernel, 32 hulls per model, 1 thread (the baseline "
                      f"of the next rows), vessel-steps/s", f"{kernel:,.0f}", spread("kernel")])
         one = med["plugin 32"]
         rows.append([f"batched env, {n_env} vessels, engine plugin, 1 thread, vessel-steps/s", f"{one:,.0f}",
-                     f"32 hulls per model: {one / kernel:.2f}× the compiled-kernel path (goal ≥ 1×: "
-                     f"{'PASS' if one >= kernel else 'FAIL'}); {spread('plugin 32')}"])
-        for threads in (1, 2):
-            rate = med[f"plugin {threads}"]
-            goal = (f" (goal ≥ 1.7×: {'PASS' if rate >= 1.7 * kernel else 'FAIL'}); the same trajectories "
-                    "(tests/envs/test_plugin.py)") if threads == 2 else ""
-            rows.append([f"batched env, {n_env} vessels, engine plugin, {threads} thread(s), the env's default "
-                         f"{hpm} hulls per model, vessel-steps/s", f"{rate:,.0f}",
-                         f"{'wall clock; ' if threads > 1 else ''}{rate / kernel:.2f}× the compiled-kernel path "
-                         f"(32 per model, 1 thread){goal}; {spread(f'plugin {threads}')}"])
+                     f"32 hulls per model: {paired_ratio(runs, 'plugin 32', 'kernel', 1.0)} the "
+                     f"compiled-kernel path; {spread('plugin 32')}"])
+        rows.append([f"batched env, {n_env} vessels, compiled kernel, the env's default {hpm} hulls per model, "
+                     f"1 thread, vessel-steps/s", f"{med['kernel default']:,.0f}", spread("kernel default")])
+        rows.append([f"batched env, {n_env} vessels, engine plugin, 1 thread, the env's default {hpm} hulls per "
+                     f"model, vessel-steps/s", f"{med['plugin 1']:,.0f}",
+                     f"{paired_ratio(runs, 'plugin 1', 'kernel default', 1.0)} the compiled-kernel path at "
+                     f"{hpm} per model (the same calls, in the plugin instead of the kernel); "
+                     f"{med['plugin 1'] / kernel:.2f}× the baseline (32 per model); {spread('plugin 1')}"])
+        rate = med["plugin 2"]
+        rows.append([f"batched env, {n_env} vessels, engine plugin, 2 threads, the env's default {hpm} hulls per "
+                     f"model, vessel-steps/s", f"{rate:,.0f}",
+                     f"wall clock; {paired_ratio(runs, 'plugin 2', 'kernel', 1.7)} the compiled-kernel path "
+                     f"(32 per model, 1 thread); the same trajectories (tests/envs/test_plugin.py); "
+                     f"{spread('plugin 2')}"])
     # The generalist's training env (its gusts, noise, delay and faults run inside each model's
     # compiled step) against the same vessels in calm water, both on 2 threads.
     hpm_mix = 2 if args.quick else 16
     n_mix = 10 * hpm_mix
-    med, spread = _interleaved({k: (lambda k=k: bench_mixed(n_mix, seconds, args.seed, threads=2, mixed=k == "mix",
-                                                           hulls_per_model=hpm_mix))
-                                for k in ("calm", "mix")}, 1 if args.quick else REPEATS)
+    med, spread, _ = _interleaved({k: (lambda k=k: bench_mixed(n_mix, seconds, args.seed, threads=2, mixed=k == "mix",
+                                                              hulls_per_model=hpm_mix))
+                                   for k in ("calm", "mix")}, 1 if args.quick else REPEATS)
     rows.append([f"batched env, {n_mix} vessels, all in calm water, 2 threads, vessel-steps/s",
                  f"{med['calm']:,.0f}", f"wall clock; {spread('calm')}"])
     rows.append([f"batched env, {n_mix} vessels, the ten training variants (the generalist's env), 2 threads, "

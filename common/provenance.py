@@ -73,17 +73,36 @@ def parse_cpuinfo(text: str) -> tuple[str, set[str]]:
     return name, flags or set()
 
 
+def cpu_generation(text: str) -> str:
+    """"family F, model M" of the first CPU in the text of ``/proc/cpuinfo`` ("" without them).
+    A virtual machine's model name can be as short as "AMD EPYC", the same for CPUs of
+    different generations (AVX2-only Zen 3 is family 25, Zen 5 with AVX-512 family 26)."""
+    ids = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("cpu family", "model") and key.strip() not in ids:
+            ids[key.strip()] = value.strip()
+        if len(ids) == 2:
+            return f"family {ids['cpu family']}, model {ids['model']}"
+    return ""
+
+
 def cpu_info() -> dict:
-    """The CPU a result was made on: model name, the ISA flags of ``ISA_FLAGS`` it has, and
-    numpy's SIMD dispatch level. Timings depend on all of them; exact results should not."""
+    """The CPU a result was made on: model name (with its family and model numbers), the ISA
+    flags of ``ISA_FLAGS`` it has, and numpy's SIMD dispatch level. Timings depend on all of
+    them; exact results should not."""
     try:
         with open("/proc/cpuinfo") as fh:
-            name, flags = parse_cpuinfo(fh.read())
+            text = fh.read()
     except OSError:
-        name, flags = "", set()
+        text = ""
+    name, flags = parse_cpuinfo(text)
     model = platform.processor() or "unknown"
     if model in ("unknown", "", "x86_64"):  # platform names only the architecture on Linux
         model = name or model
+    generation = cpu_generation(text)
+    if generation:
+        model = f"{model} ({generation})"
     out = {"model": model, "isa": [f for f in ISA_FLAGS if f in flags], "machine": platform.machine()}
     try:
         from numpy._core._multiarray_umath import __cpu_features__ as feats

@@ -265,7 +265,7 @@ def test_cpu_bf16_query_uses_torch_or_proc_cpuinfo(monkeypatch):
     if os.path.exists("/proc/cpuinfo"):  # the fallback reads this machine's flags
         name, flags = device.cpuinfo_bf16_flags(open("/proc/cpuinfo").read())
         got = device.cpu_bf16_capabilities()
-        assert got["flags"] == sorted(flags) and (not name or got["name"] == name)
+        assert got["flags"] == sorted(flags) and (not name or got["name"].startswith(name))  # + family, model
 
 
 def test_resolved_bf16_reaches_the_learner_and_the_saved_config(tmp_path, monkeypatch):

@@ -78,6 +78,9 @@ def test_provenance_names_the_cpu_and_the_exact_code():
     cpu = cpu_info()
     assert cpu["model"] and set(cpu["isa"]) <= set(ISA_FLAGS)
     assert ("avx2" in cpu["isa"]) == ("avx2" in open("/proc/cpuinfo").read().split())
+    info = open("/proc/cpuinfo").read()
+    family = next(line.split(":")[1].strip() for line in info.splitlines() if line.startswith("cpu family"))
+    assert f"family {family}, model " in cpu["model"]
     rev = git_revision()
     # a clean tree: the commit; a dirty one: the commit and a hash of its diff
     assert re.fullmatch(r"[0-9a-f]{40}(\+dirty\.[0-9a-f]{12})?", rev), rev

@@ -1,10 +1,12 @@
 """The shipped PPO recipe over training seeds: one row per seed from the run directories that
 ``scripts/ppo_seeds.sh`` fills, plus the shipped file, scored on the 1000 test starts.
 
-Usage: ``python scripts/ppo_seeds_table.py RUN_DIR ... [--shipped agents/trained/policy.pt
---shipped-eval results/ppo/eval_1000.json] [--out results/ppo/seeds]``.
-Each RUN_DIR needs ``TRAINED`` (wall seconds), ``progress.csv``, ``selection.json`` and
-``eval_1000_policy.json`` / ``eval_1000_selected_policy.json`` (``agents.outcome_rates --out``).
+Usage: ``python scripts/ppo_seeds_table.py RUN_DIR ... [--keep results/ppo/seeds.json]
+[--shipped-eval results/ppo/eval_1000.json] [--out results/ppo/seeds]``.
+Each RUN_DIR needs ``TRAINED`` (wall seconds), ``progress.csv``, ``selection.json``,
+``provenance.json`` and ``eval_1000_policy.json`` / ``eval_1000_selected_policy.json``
+(``agents.outcome_rates --out``). ``--keep``: the rows of an earlier table (runs made on other
+machines, whose directories are gone) stay, before the new ones, each with its own CPU.
 """
 
 from __future__ import annotations
@@ -54,6 +56,8 @@ def run_row(run: Path) -> dict:
            "train_wall_s": float(prog[-1]["wall_s"]), "invocation_wall_s": float((run / "TRAINED").read_text()),
            "bf16": ((cfg.get("resolved") or {}).get("optim.autocast_bf16") or {}).get("used"),
            "threads": cfg["optim"]["threads"],
+           "cpu": json.loads((run / "provenance.json").read_text())["machine"]["cpu"],
+           "git_revision": json.loads((run / "provenance.json").read_text())["git_revision"],
            "selected": Path(sel["selected"]).name}
     for which in ("policy", "selected_policy"):
         ev = json.loads((run / f"eval_1000_{which}.json").read_text())
@@ -68,35 +72,50 @@ def main(argv: list[str] | None = None) -> int:
     from common.provenance import provenance
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs="+", type=Path)
+    p.add_argument("runs", nargs="*", type=Path)
+    p.add_argument("--keep", type=Path, default=None, help="an earlier table's JSON whose rows stay")
     p.add_argument("--shipped-eval", type=Path, default=committed("results", "ppo", "eval_1000.json"))
     p.add_argument("--out", type=Path, default=output("results", "ppo", "seeds"))
     args = p.parse_args(argv)
-    rows = [run_row(r) for r in args.runs]
+    kept = []
+    if args.keep is not None:
+        old = json.loads(args.keep.read_text())
+        for r in old["runs"]:  # rows from before the CPU was recorded per run: the table's own
+            kept.append({"cpu": old["provenance"]["machine"]["cpu"], **r})
+    rows = kept + [run_row(r) for r in args.runs]
+    if not rows:
+        p.error("give run directories or --keep")
     shipped = json.loads(args.shipped_eval.read_text())
     ship_text, ship_row = _cell(shipped)
     prov = provenance(["python", "scripts/ppo_seeds_table.py", *(argv if argv is not None else sys.argv[1:])])
     cpu = prov["machine"]["cpu"]
-    body = [[f"shipped (seed 43, {shipped.get('policy_frames', 0) / 1e6:.2f} M)", "—", "—", "—", ship_text,
+    body = [[f"shipped (seed 43, {shipped.get('policy_frames', 0) / 1e6:.2f} M)", "—", "—", "—", "—", ship_text,
              ship_row["verdict"]]]
     for r in rows:
-        body.append([f"`{r['run']}` (seed {r['seed']})", f"{r['train_wall_s'] / 60:.1f} min, {r['frames'] / 1e6:.2f} M",
+        c = r["cpu"]
+        body.append([f"`{r['run']}` (seed {r['seed']})",
+                     f"{c['model']}, {'AVX-512' if 'avx512f' in c['isa'] else 'AVX2' if 'avx2' in c['isa'] else 'SSE'}; "
+                     f"bf16 {'on' if r['bf16'] else 'off'}, {r['threads']} learner threads",
+                     f"{r['train_wall_s'] / 60:.1f} min, {r['frames'] / 1e6:.2f} M",
                      f"{r['policy_text']} ({r['policy']['verdict']})",
                      f"`{r['selected']}` ({(r['selected_policy_frames'] or 0) / 1e6:.2f} M)",
                      r["selected_policy_text"], r["selected_policy"]["verdict"]])
     md = "\n".join([
         "# The shipped PPO recipe over training seeds", "",
-        "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time on "
-        f"{cpu['model']} ({', '.join(cpu['isa'])}; bf16 autocast {'on' if rows and rows[0]['bf16'] else 'off'}, "
-        f"{rows[0]['threads'] if rows else '?'} learner threads). The file to ship is chosen by "
+        "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time, "
+        "each with the machine to itself; the CPU and the learner's precision of each run beside it "
+        "(`optim.autocast_bf16=auto` turns bf16 on only where the CPU runs it natively, so a seed "
+        "trains other bits on another CPU). The file to ship is chosen by "
         "`agents.select` on 300 selection starts (seed 50000); every file is scored on the 1000 test "
         "starts (seed 100000): docked / crashed / timeout in %, with 95 % Wilson intervals. Goal: "
         "≥ 95 % docked and ≤ 2 % crashed, PASS only when the whole interval meets it. Wall time is "
         "the run's own clock (`progress.csv`): other jobs on the same cores slow it.", "",
-        markdown_table(["run", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
+        markdown_table(["run", "CPU, learner", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
                         "selected: goal"], body), "",
-        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(str(r['seed']) for r in rows)}` then "
-        f"`{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}).", ""])
+        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(str(r['seed']) for r in rows)}` on each "
+        f"row's CPU, then `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}; "
+        f"table made on {cpu['model']}). The runs' own revisions: "
+        + ", ".join(f"{r['run']} {r.get('git_revision', '')[:12] or 'not recorded'}" for r in rows) + ".", ""])
     write_json(args.out.with_suffix(".json"), {"provenance": prov, "shipped": ship_row, "runs": rows})
     write_atomic(args.out.with_suffix(".md"), md)
     print(md)

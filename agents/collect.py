@@ -20,7 +20,7 @@ from tensordict.nn import set_interaction_type
 from torchrl.envs import ObservationNorm, RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from .models import map_action
+from .models import map_action, sampling_head, tanh_normal_sample
 from .shaping import DockingShaping, closing_cost, linger_cost
 from .torchrl_env import ActionMap, AsvDockingTorchEnv
 
@@ -45,6 +45,9 @@ class LeanCollector:
             raise ValueError(f"frames_per_batch must be a positive multiple of the {n} vessels, got {frames_per_batch}")
         self.num_envs, self.steps = n, frames_per_batch // n
         self.actor = actor
+        # make_actor's actor: its network, then tanh_normal_sample (the same bits as the
+        # module's TensorDict path, which stays for any other actor)
+        self._head = sampling_head(actor)
         self._root: dict[str, torch.Tensor] | None = None
         self.reset()
 
@@ -94,11 +97,18 @@ class LeanCollector:
     # ------------------------------------------------------------------------ steps
     def _step(self, out: dict[str, torch.Tensor], t: int) -> None:
         root = self._root
-        td = TensorDict({"observation": root["observation"]}, batch_size=[self.num_envs])
-        self.actor(td)
-        action = td.get("action")
+        if self._head is not None:
+            loc, scale = self._head(root["observation"])
+            action, log_prob = tanh_normal_sample(loc, scale)
+            drawn = {"observation": root["observation"], "action": action, "action_log_prob": log_prob,
+                     "loc": loc, "scale": scale}
+        else:
+            td = TensorDict({"observation": root["observation"]}, batch_size=[self.num_envs])
+            self.actor(td)
+            drawn = {k: td.get(k) for k in ROOT_KEYS}
+        action = drawn["action"]
         for k in ROOT_KEYS:
-            out[k][:, t] = td.get(k)
+            out[k][:, t] = drawn[k]
         env_action = action if self.action_map is None else map_action(action, self.action_map)
         nxt = self.base._step(TensorDict({"action": env_action}, batch_size=[self.num_envs]))
         raw, reward = nxt.get("observation"), nxt.get("reward")

@@ -12,6 +12,8 @@ the resolution near the berth while squashing the far range to ~4.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -102,13 +104,50 @@ class GaussianHead(nn.Module):
         return loc, log_std.clamp(-5.0, self.max_log_std).exp()
 
 
+# What make_actor's sampling module is: the draws that tanh_normal_sample reproduces.
+_TANH_NORMAL_KWARGS = {"low": -1.0, "high": 1.0, "tanh_loc": False}
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def tanh_normal_sample(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(action, log-prob) of one draw of ``TanhNormal(loc, scale, low=-1, high=1, tanh_loc=False)``:
+    its ``rsample_and_log_prob``, op for op, so the same bits from the same random state
+    (tested against the ProbabilisticActor). A Normal draw through tanh, clamped 1e-6 inside
+    ±1 (TorchRL's safe tanh), scored with the Normal's log-density minus tanh's log-Jacobian
+    in the stable form 2·(log 2 − x − softplus(−2x)).
+
+    Why not the actor module: at 128 vessels its TensorDict and distribution objects cost as
+    much as the MLP itself, on every control step of the collector."""
+    eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+    pre = loc + eps * scale
+    lim = 1.0 - torch.finfo(loc.dtype).resolution
+    action = pre.tanh().clamp(-lim, lim)
+    log_prob = (-((pre - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
+    log_det = 2.0 * (math.log(2.0) - pre - torch.nn.functional.softplus(-2.0 * pre))
+    return action, log_prob - log_det.sum(-1)
+
+
+def sampling_head(actor) -> nn.Module | None:
+    """The (loc, scale) network of an actor built as ``make_actor`` builds it (any head: the
+    MLP, a tree), whose random outputs ``tanh_normal_sample`` reproduces; None for any other."""
+    mods = getattr(actor, "module", None)
+    if not isinstance(actor, ProbabilisticActor) or not isinstance(mods, nn.ModuleList) or len(mods) != 2:
+        return None
+    head, draw = mods
+    same = (isinstance(head, TensorDictModule) and list(head.in_keys) == ["observation"]
+            and list(head.out_keys) == ["loc", "scale"] and getattr(draw, "distribution_class", None) is TanhNormal
+            and draw.distribution_kwargs == _TANH_NORMAL_KWARGS and draw.return_log_prob
+            and list(draw.in_keys) == ["loc", "scale"] and list(draw.out_keys) == ["action", "action_log_prob"]
+            and draw.num_samples is None)
+    return head.module if same else None
+
+
 def make_actor(hidden: int = 400, init_log_std: float = -0.5, symlog: bool = False,
                state_std: bool = False) -> ProbabilisticActor:
     module = TensorDictModule(GaussianHead(hidden, init_log_std, symlog, state_std), in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0, "tanh_loc": False},
-        return_log_prob=True)
+        distribution_kwargs=dict(_TANH_NORMAL_KWARGS), return_log_prob=True)
 
 
 class FloatOut(nn.Module):

@@ -210,6 +210,40 @@ def _random_actor_and_norm(seed: int):
     return actor, head, loc, scale
 
 
+@pytest.mark.parametrize("state_std", [False, True])
+def test_tanh_normal_sample_is_the_actors_draw_bit_for_bit(state_std):
+    """The collector's sampling path against the ProbabilisticActor: the same random state gives
+    the same loc, scale, action and log-prob bits, saturated and tiny-scale rows included."""
+    from tensordict.nn import set_composite_lp_aggregate, set_interaction_type
+
+    from agents.models import sampling_head, tanh_normal_sample
+
+    torch.manual_seed(0)
+    actor = make_actor(hidden=64, state_std=state_std)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(torch.randn_like(p) * 0.5)  # spread the outputs: loc up to ±10 (tanh saturates)
+    head = sampling_head(actor)
+    assert head is actor.module[0].module
+    obs = torch.randn(300, 9) * torch.logspace(-2, 2, 300).unsqueeze(1)
+    with torch.no_grad(), set_interaction_type(ExplorationType.RANDOM), set_composite_lp_aggregate(False):
+        for seed in range(3):
+            torch.manual_seed(seed)
+            want = actor(TensorDict({"observation": obs}, batch_size=[300]))
+            torch.manual_seed(seed)
+            loc, scale = head(obs)
+            action, log_prob = tanh_normal_sample(loc, scale)
+            got = {"loc": loc, "scale": scale, "action": action, "action_log_prob": log_prob}
+            for k, v in got.items():
+                assert v.dtype == want[k].dtype and torch.equal(v, want[k]), (seed, k)
+            lim = torch.tensor(1.0 - torch.finfo(torch.float32).resolution)
+            assert action.abs().max() == lim  # saturated rows: the clamp ran
+    # anything else keeps the actor's own path
+    other = make_actor(hidden=8)
+    other.module[1].distribution_kwargs = {"low": -2.0, "high": 2.0, "tanh_loc": False}
+    assert sampling_head(other) is None and sampling_head(actor.module[0]) is None
+
+
 def test_load_policy_matches_torchrl_actor(tmp_path):
     actor, head, loc, scale = _random_actor_and_norm(0)
     path = tmp_path / "p.pt"

@@ -81,6 +81,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Unbounded
@@ -186,7 +188,60 @@ def closing_cost(obs: torch.Tensor, p: ShapingParams) -> torch.Tensor:
 
 
 def potential(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
-    """Φ(s) for raw observations (…, 9) → (…, 1); ``field`` is ``p.field(...)`` when k_geodesic ≠ 0."""
+    """Φ(s) for raw observations (…, 9) → (…, 1) in their dtype; ``field`` is ``p.field(...)``
+    when k_geodesic ≠ 0. One compiled loop over the rows (``_potential_rows``) in float64,
+    rounded once to the observations' dtype: the formula of ``potential_torch`` (tested against
+    it), without its ~30 small tensor operations on every control step of training."""
+    if p.k_geodesic and field is None:
+        raise ValueError("shaping k_geodesic != 0 needs the harbour's geodesic field (ShapingParams.field)")
+    rows = np.ascontiguousarray(obs.detach().cpu().numpy().reshape(-1, obs.shape[-1]), dtype=np.float64)
+    coef = np.array([p.offset, p.k_dist, p.k_heading, p.k_speed, p.length, p.k_near, p.near_length,
+                     p.k_obstacle, p.obstacle_length, p.k_geodesic], dtype=np.float64)
+    if p.k_geodesic:
+        grid = field.values
+        where = np.array([field.x0, field.y0, field.resolution, *field.berth], dtype=np.float64)
+    else:
+        grid, where = _NO_GRID, np.zeros(6)
+    out = np.empty(len(rows))
+    _potential_rows(rows, coef, grid, where, out)
+    return torch.from_numpy(out).to(obs.dtype).reshape(*obs.shape[:-1], 1)
+
+
+_NO_GRID = np.zeros((2, 2), dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _potential_rows(obs, coef, grid, where, out):
+    """``potential``'s rows: coef = (offset, k_dist, k_heading, k_speed, ℓ, k_near, ℓ_near,
+    k_obstacle, ℓ_o, k_geodesic); where = (x0, y0, h, berth x, y, ψ) of ``grid`` (G)."""
+    offset, k_dist, k_heading, k_speed, length, k_near, near_length, k_obstacle, obstacle_length, k_geo = coef
+    x0, y0, h, bx, by, bpsi = where
+    ny, nx = grid.shape
+    for n in range(obs.shape[0]):
+        x, y, psi, u, v = obs[n, 0], obs[n, 1], obs[n, 2], obs[n, 3], obs[n, 4]
+        d = math.hypot(x - offset * math.sin(psi), y + offset * math.cos(psi))
+        phi = -k_dist * d - (k_heading * abs(psi) / math.pi + k_speed * math.hypot(u, v)) * math.exp(-d / length)
+        if k_near != 0.0:
+            phi -= k_near * near_length * (1.0 - math.exp(-d / near_length))
+        if k_obstacle != 0.0:
+            phi -= k_obstacle * math.exp(-max(obs[n, 7], 0.0) / obstacle_length)
+        if k_geo != 0.0:
+            # the CG in the harbour frame (agents.geodesic.world_position), then G bilinear
+            # with the grid's edge for points off it (agents.geodesic.interpolate)
+            c, s = math.cos(bpsi - psi), math.sin(bpsi - psi)
+            fx = min(max((bx - (c * x - s * y) - x0) / h, 0.0), nx - 1.0)
+            fy = min(max((by - (s * x + c * y) - y0) / h, 0.0), ny - 1.0)
+            j = min(max(int(math.floor(fx)), 0), nx - 2)
+            i = min(max(int(math.floor(fy)), 0), ny - 2)
+            tx, ty = fx - j, fy - i
+            g = ((1.0 - ty) * ((1.0 - tx) * grid[i, j] + tx * grid[i, j + 1])
+                 + ty * ((1.0 - tx) * grid[i + 1, j] + tx * grid[i + 1, j + 1]))
+            phi -= k_geo * g
+        out[n] = phi
+
+
+def potential_torch(obs: torch.Tensor, p: ShapingParams, field=None) -> torch.Tensor:
+    """``potential`` as tensor operations in ``obs``'s dtype: the formula's reference."""
     psi, u, v = obs[..., 2], obs[..., 3], obs[..., 4]
     d = target_distance(obs, p)
     near = torch.exp(-d / p.length)

@@ -439,6 +439,35 @@ def test_near_field_potential_term():
     assert wall(7.2) == pytest.approx(-2.0 * np.exp(-7.2 / 5.0)) and wall(1000.0) == pytest.approx(0.0, abs=1e-12)
 
 
+def test_compiled_potential_is_the_tensor_formula():
+    """agents.shaping.potential (one compiled loop in float64) against the tensor formula
+    potential_torch: to 1e-12 in float64, and in float32 closer to the float64 values than the
+    float32 tensor formula is, with every term of the recipe on, the geodesic pull read off
+    and beyond the grid's edge, and penetration (d_o < 0)."""
+    from agents.shaping import potential, potential_torch
+
+    p = TrainConfig().env.shaping
+    assert p.k_geodesic and p.k_near and p.k_obstacle and p.k_heading and p.k_speed
+    field = p.field("trondheim", 0)
+    g = torch.Generator().manual_seed(0)
+    obs = torch.randn(4096, 9, generator=g, dtype=torch.float64) * torch.tensor(
+        [300, 300, 2, 3, 1, 0.2, 1, 50, 2], dtype=torch.float64)
+    obs[:8, :2] = torch.tensor([[1e4, 0], [-1e4, 0], [0, 1e4], [0, -1e4], [1e4, 1e4], [0, 0], [3, -12], [-3, 12]])
+    exact = potential_torch(obs, p, field)
+    got = potential(obs, p, field)
+    assert got.dtype == torch.float64 and got.shape == (4096, 1)
+    torch.testing.assert_close(got, exact, rtol=1e-12, atol=1e-10)
+    o32 = obs.float()
+    exact32 = potential_torch(o32.double(), p, field)  # the float32 inputs' exact values
+    fast, tensor = potential(o32, p, field), potential_torch(o32, p, field)
+    assert fast.dtype == torch.float32
+    assert (fast.double() - exact32).abs().max() <= (tensor.double() - exact32).abs().max()
+    torch.testing.assert_close(fast.double(), exact32, rtol=2e-7, atol=1e-5)
+    assert potential(o32.reshape(64, 64, 9), p, field).shape == (64, 64, 1)
+    with pytest.raises(ValueError, match="geodesic field"):
+        potential(o32, p)
+
+
 def test_start_distances_keep_a_share_of_near_starts():
     from agents.config import TrainConfig
     from agents.curriculum import curriculum_distance, start_distances

@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         "the run's own clock (`progress.csv`): other jobs on the same cores slow it.", "",
         markdown_table(["run", "CPU, learner", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
                         "selected: goal"], body), "",
-        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(str(r['seed']) for r in rows)}` on each "
+        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(dict.fromkeys(str(r['seed']) for r in rows))}` on each "
         f"row's CPU, then `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}; "
         f"table made on {cpu['model']}). The runs' own revisions: "
         + ", ".join(f"{r['run']} {r.get('git_revision', '')[:12] or 'not recorded'}" for r in rows) + ".", ""])

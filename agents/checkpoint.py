@@ -3,7 +3,8 @@
 A checkpoint (``checkpoints/ckpt_<frames>.pt`` in the run dir, pointed to by
 ``checkpoints/latest.json`` which also holds its SHA-256) restores exactly:
 
-* actor, critic (``ClipPPOLoss`` state dict) and Adam's state (moments, step);
+* actor, critic (the PPO objective's state dict, ClipPPOLoss's parameter names) and Adam's
+  state (moments, step);
 * the ObservationNorm ``loc``/``scale`` (the collector's transform state dict:
   ObservationNorm, StepCounter, RewardSum) — frozen after initialisation;
 * the frame count, batch count, accumulated wall time, evaluation history and

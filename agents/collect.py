@@ -3,7 +3,7 @@
 ``LeanCollector`` steps the trainer's ``TransformedEnv`` stack [RewardSum, (DockingShaping),
 ObservationNorm, StepCounter, (ActionMap)] on plain tensors and builds a single
 ``[num_envs, T]`` TensorDict at the end of each batch. Its batches hold exactly the keys
-that GAE, ClipPPOLoss and the training log read, with the same bits that TorchRL's
+that GAE, the PPO objective and the training log read, with the same bits that TorchRL's
 ``Collector`` gives over the same env and actor (tested).
 
 Why not ``torchrl.collectors.Collector``: it builds and copies TensorDicts on every control

@@ -369,7 +369,7 @@ class LossConfig:
     # command shows in the position only after tens of seconds; with 0.98 the timeouts went.
     lmbda: float = 0.98
     clip_epsilon: float = 0.2
-    entropy_coeff: float = 0.0  # 0 disables ClipPPOLoss's (Monte-Carlo) entropy bonus
+    entropy_coeff: float = 0.0  # 0 disables the (Monte-Carlo) entropy bonus
     critic_coeff: float = 0.5
     loss_critic_type: str = "l2"
     normalize_advantage: bool = True

@@ -3,7 +3,8 @@
 Pipeline (all TorchRL): ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
 ``TransformedEnv`` [RewardSum, (DockingShaping), ObservationNorm (initialised from
 random-action rollouts, then frozen; saved with the policy), StepCounter, (ActionMap)] →
-``LeanCollector`` (``agents.collect``) → ``GAE`` once per batch → ``ClipPPOLoss`` over shuffled minibatches, Adam.
+``LeanCollector`` (``agents.collect``) → ``GAE`` once per batch → ClipPPOLoss's objective
+(``agents.clip_ppo``) over shuffled minibatches, Adam.
 
 ``Trainer.__init__`` builds the pieces in a fixed order after ``seed_everything``: training
 env, observation normaliser, networks, loss and optimiser, collector, then the restored
@@ -31,6 +32,7 @@ from . import checkpoint as ckpt_lib
 from .config import TrainConfig
 from .curriculum import apply_start_schedule, curriculum_distance, learning_rate
 from .device import learner_threads, resolve_autocast_bf16
+from .clip_ppo import FlatBatch
 from .run_log import RunLog, plot_curve
 from .seeding import rng_state, seed_everything, set_rng_state
 
@@ -174,17 +176,17 @@ class Trainer:
             self.critic(td)
 
     def _build_loss_and_optimiser(self) -> None:
-        """``self.gae``, ``self.loss`` (ClipPPOLoss) and ``self.optim`` (Adam over both networks)."""
-        from torchrl.objectives import ClipPPOLoss
+        """``self.gae``, ``self.loss`` (``agents.clip_ppo.ClipPPOObjective``: ClipPPOLoss's
+        terms over flat tensors) and ``self.optim`` (Adam over both networks)."""
         from torchrl.objectives.value import GAE
+
+        from .clip_ppo import ClipPPOObjective
 
         c = self.cfg.loss
         self.gae = GAE(gamma=c.gamma, lmbda=c.lmbda, value_network=self.critic, average_gae=False)
-        self.loss = ClipPPOLoss(self.actor, self.critic, clip_epsilon=c.clip_epsilon,
-                                entropy_bonus=c.entropy_coeff > 0,
-                                entropy_coeff=c.entropy_coeff if c.entropy_coeff > 0 else None,
-                                critic_coeff=c.critic_coeff, loss_critic_type=c.loss_critic_type,
-                                normalize_advantage=c.normalize_advantage, functional=False)
+        self.loss = ClipPPOObjective(self.actor, self.critic, clip_epsilon=c.clip_epsilon,
+                                     critic_coeff=c.critic_coeff, loss_critic_type=c.loss_critic_type,
+                                     normalize_advantage=c.normalize_advantage, entropy_coeff=c.entropy_coeff)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=self.cfg.optim.lr, eps=self.cfg.optim.eps)
         self._actor_params = list(self.actor.parameters())
         self._critic_params = list(self.critic.parameters())
@@ -214,7 +216,10 @@ class Trainer:
 
     def _resume(self, payload: dict) -> None:
         """Continue from a checkpoint: learner state, progress, schedules, then every random state."""
-        self.loss.load_state_dict(payload["loss_state"])
+        # Checkpoints written with TorchRL's ClipPPOLoss also hold its three coefficient buffers:
+        # the same networks under the same names; the coefficients come from the config.
+        state = {k: v for k, v in payload["loss_state"].items() if k not in ("entropy_coeff", "critic_coeff", "clip_epsilon")}
+        self.loss.load_state_dict(state)
         self.optim.load_state_dict(payload["optim_state"])
         self.frames, self.batches = int(payload["frames"]), int(payload["batches"])
         self.wall_prev = float(payload.get("wall_s", 0.0))
@@ -280,12 +285,9 @@ class Trainer:
                 group["lr"] = lr
             with torch.no_grad():
                 self.gae(batch)
-            # Only what ClipPPOLoss reads once advantages exist: minibatch indexing then copies
-            # 5 entries instead of the whole rollout (next obs, transforms' keys, collector ids).
-            keys = self.loss.tensor_keys
-            data = batch.select("observation", keys.action, keys.sample_log_prob, keys.advantage,
-                                keys.value_target).reshape(-1)
-            n = data.shape[0]
+            # The five flat tensors the objective reads, with the batch's constants computed once.
+            data = FlatBatch.from_batch(batch)
+            n = len(data)
             sums: dict[str, float] = {}
             steps = 0
             for _ in range(cfg.optim.epochs):
@@ -294,7 +296,7 @@ class Trainer:
                     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast_bf16):
                         out = self.loss(data[idx])
                     total = out["loss_objective"] + out["loss_critic"]
-                    if "loss_entropy" in out.keys():
+                    if "loss_entropy" in out:
                         total = total + out["loss_entropy"]
                     if self.batches < cfg.checkpoint.critic_warmup_batches:  # warm start: critic first
                         total = out["loss_critic"]
@@ -305,13 +307,13 @@ class Trainer:
                     torch.nn.utils.clip_grad_norm_(self._critic_params, cfg.optim.max_grad_norm)
                     self.optim.step()
                     for k in ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction", "kl_approx"):
-                        if k in out.keys():
-                            sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
+                        if k in out:
+                            sums[k] = sums.get(k, 0.0) + float(out[k].detach())
                     steps += 1
         stats = {k: v / steps for k, v in sums.items()}
         stats["lr"] = lr
         with torch.no_grad():  # σ averaged over the batch's states (one vector unless loss.state_std)
-            _, scale = self.head(data["observation"][:4096])
+            _, scale = self.head(data.observation[:4096])
         stats["action_std"] = float(scale.mean())
         return stats
 

@@ -21,7 +21,7 @@ action, ``map_action(tanh(loc))`` (TorchRL's ``TanhNormal.deterministic_sample``
   with T the thrust of f1, f2). So ``map_action(tanh(loc))`` is the tree's action to float32
   round-off wherever |z| <= 1 - 1e-4, and within 1e-4 of it where the tree saturates
   (1.2e-4 for full reverse thrust under "thrust_linear": 85/70 env units per unit of z).
-  Why the margin: ClipPPOLoss scores the stored action, inverting its tanh, and float32 tanh
+  Why the margin: the PPO objective scores the stored action, inverting its tanh, and float32 tanh
   cannot be inverted beyond ~7.25 (TorchRL clamps at 1 - 1e-6 there). A clipped output at
   the exact limit, loc = atanh(1 - 1e-6) = 7.25, puts half the samples beyond it, and
   their recomputed log-probs differ from the collected ones: at unchanged weights 77 % of the

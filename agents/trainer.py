@@ -36,6 +36,10 @@ from .clip_ppo import FlatBatch
 from .run_log import RunLog, plot_curve
 from .seeding import rng_state, seed_everything, set_rng_state
 
+# Vessels per evaluation batch: an evaluation runs until its slowest vessel ends, so the
+# recipe's 128 starts in one batch take ~0.8x the time of two batches of 64 (AMD EPYC Zen 3).
+EVAL_BATCH = 128
+
 
 def load_init_policy(cfg: TrainConfig):
     """The warm-start policy of ``checkpoint.init_policy`` (``agents.load_policy``: validated,
@@ -248,7 +252,7 @@ class Trainer:
                 starts = draw_starts(cfg.env.env_id, cfg.logging.eval_episodes, cfg.logging.eval_seed, kwargs, task)
                 write_json(eval_path, {"env_id": cfg.env.env_id, "seed": cfg.logging.eval_seed, "rule": rule,
                                        "starts": starts.tolist()})
-            self.evaluator = Evaluator(cfg.env.env_id, starts, kwargs, task, batch=64)
+            self.evaluator = Evaluator(cfg.env.env_id, starts, kwargs, task, batch=EVAL_BATCH)
             return
         # A mix: the episodes split evenly across its ids (at least one each), each id's starts its own.
         ids = training_ids(cfg.env)
@@ -259,7 +263,7 @@ class Trainer:
             per_id = {i: draw_starts(i, k, cfg.logging.eval_seed, kwargs, task) for i in ids}
             write_json(eval_path, {"mix": ids, "seed": cfg.logging.eval_seed, "rule": rule,
                                    "starts": {i: s.tolist() for i, s in per_id.items()}})
-        self.evaluator = MixEvaluator({i: Evaluator(i, s, kwargs, task, batch=64) for i, s in per_id.items()})
+        self.evaluator = MixEvaluator({i: Evaluator(i, s, kwargs, task, batch=EVAL_BATCH) for i, s in per_id.items()})
 
     # ------------------------------------------------------------------ pieces
     def deterministic_policy(self):

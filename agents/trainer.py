@@ -1,6 +1,6 @@
 """One PPO training run: ``Trainer(cfg, run_dir).run()`` trains to ``collector.total_frames``.
 
-Pipeline (all TorchRL): ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
+Pipeline: ``AsvDockingTorchEnv`` (N vessels, one MuJoCo model) →
 ``TransformedEnv`` [RewardSum, (DockingShaping), ObservationNorm (initialised from
 random-action rollouts, then frozen; saved with the policy), StepCounter, (ActionMap)] →
 ``LeanCollector`` (``agents.collect``) → ``GAE`` once per batch → ClipPPOLoss's objective
@@ -29,10 +29,10 @@ import torch
 from common.threads import set_threads
 
 from . import checkpoint as ckpt_lib
+from .clip_ppo import ClipPPOObjective, FlatBatch
 from .config import TrainConfig
 from .curriculum import apply_start_schedule, curriculum_distance, learning_rate
 from .device import learner_threads, resolve_autocast_bf16
-from .clip_ppo import FlatBatch
 from .run_log import RunLog, plot_curve
 from .seeding import rng_state, seed_everything, set_rng_state
 
@@ -183,8 +183,6 @@ class Trainer:
         """``self.gae``, ``self.loss`` (``agents.clip_ppo.ClipPPOObjective``: ClipPPOLoss's
         terms over flat tensors) and ``self.optim`` (Adam over both networks)."""
         from torchrl.objectives.value import GAE
-
-        from .clip_ppo import ClipPPOObjective
 
         c = self.cfg.loss
         self.gae = GAE(gamma=c.gamma, lmbda=c.lmbda, value_network=self.critic, average_gae=False)

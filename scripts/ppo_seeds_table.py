@@ -82,7 +82,14 @@ def main(argv: list[str] | None = None) -> int:
         old = json.loads(args.keep.read_text())
         for r in old["runs"]:  # rows from before the CPU was recorded per run: the table's own
             kept.append({"cpu": old["provenance"]["machine"]["cpu"], **r})
-    rows = kept + [run_row(r) for r in args.runs]
+    # One row per run: a run already in the kept table (the same directory name, revision,
+    # CPU and wall time: the same training) is listed once, its newest reading kept.
+    by_run: dict[tuple, dict] = {}
+    for r in kept + [run_row(r) for r in args.runs]:
+        key = (r["run"], r.get("git_revision"), r["cpu"].get("model"), r.get("train_wall_s"))
+        by_run.pop(key, None)
+        by_run[key] = r
+    rows = list(by_run.values())
     if not rows:
         p.error("give run directories or --keep")
     shipped = json.loads(args.shipped_eval.read_text())

@@ -160,11 +160,14 @@ def _execute(cfg: TrainConfig, run_dir: Path, payload: dict | None, words: list[
         if payload is None:
             load_tree_inputs(cfg)  # a bad tree or policy file is refused before the run dir exists
     run_dir.mkdir(parents=True, exist_ok=True)
+    # The revision before the trainer is built (tens of seconds): the code this process imported,
+    # not an edit of the checkout made while it starts.
+    prov = provenance(words, torch_threads={"collect": cfg.collector.threads, "optimise": cfg.optim.threads},
+                      omp_wait_policy=os.environ.get("OMP_WAIT_POLICY"))
     trainer = trainer_class(cfg, run_dir, payload, command=command)
     try:
         write_json(run_dir / "config.json", trainer.saved_config())
-        prov = provenance(words, torch_threads={"collect": cfg.collector.threads, "optimise": cfg.optim.threads},
-                          autocast_bf16=trainer.autocast_bf16, omp_wait_policy=os.environ.get("OMP_WAIT_POLICY"))
+        prov["autocast_bf16"] = trainer.autocast_bf16
         write_json(run_dir / ("provenance_resume.json" if payload else "provenance.json"), prov)
         result = trainer.run(resumed=payload is not None)
     finally:

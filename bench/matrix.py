@@ -966,6 +966,7 @@ def _ray_env(local: bool) -> dict:
 
 
 RAY_OBJECT_STORE = 100 * 2**20  # bytes, for a private instance: only specs and CSV rows go through it
+CANCEL_GRACE_S = 1.0  # s that a stopped run's pending tasks get to end by themselves before they are cancelled
 
 
 def _ray_cells(todo: list[dict], spec_d: dict, out: Path, record, *, workers: int, address: str | None,
@@ -974,9 +975,9 @@ def _ray_cells(todo: list[dict], spec_d: dict, out: Path, record, *, workers: in
 
     Ray is started here unless this process is already connected (then that instance is
     used and left running). On any exception (a task's, or ``record``'s: a kill) the tasks
-    still pending are cancelled (queued ones dropped, running ones interrupted; their worker
-    processes are kept for the next run), so nothing runs on after the matrix stopped; their
-    cells are simply not in ``cells.csv`` and a rerun computes them.
+    still pending after ``CANCEL_GRACE_S`` are cancelled (queued ones dropped, running ones
+    interrupted; their worker processes are kept for the next run), so nothing runs on after
+    the matrix stopped; their cells are simply not in ``cells.csv`` and a rerun computes them.
     """
     import ray
 
@@ -1000,6 +1001,12 @@ def _ray_cells(todo: list[dict], spec_d: dict, out: Path, record, *, workers: in
             ready, pending = ray.wait(pending, num_returns=1)
             record(ray.get(ready[0]))
     finally:
+        if pending:
+            # A cancel that meets the task's own completion can abort this process (a race in
+            # Ray's task manager, ray-project/ray#54785): tasks that fail at once, as every cell
+            # does on a node without the shared folder, end within the moment waited here and
+            # are not cancelled; only those still running or queued after it are.
+            _, pending = ray.wait(pending, num_returns=len(pending), timeout=CANCEL_GRACE_S)
         for ref in pending:
             ray.cancel(ref)
         if started:

@@ -36,19 +36,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
-_LOG2 = math.log(2.0)
+from .models import normal_log_prob, sampling_head, tanh_log_det
+
 _DISTANCES = {"l2": F.mse_loss, "l1": F.l1_loss, "smooth_l1": F.smooth_l1_loss}
-
-
-def tanh_log_det(pre: torch.Tensor) -> torch.Tensor:
-    """log |d tanh(x) / dx| in the stable form TorchRL's TanhTransform uses, per element."""
-    return 2.0 * (_LOG2 - pre - F.softplus(-2.0 * pre))
-
-
-def normal_log_prob(x: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """Σ over the last axis of the Normal(loc, scale) log-density at x (torch's formula)."""
-    return (-((x - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
 
 
 class FlatBatch(NamedTuple):
@@ -93,8 +83,6 @@ class ClipPPOObjective(nn.Module):
 
     def __init__(self, actor_network, critic_network, clip_epsilon: float = 0.2, critic_coeff: float = 0.5,
                  loss_critic_type: str = "l2", normalize_advantage: bool = True, entropy_coeff: float = 0.0):
-        from .models import sampling_head
-
         super().__init__()
         if not 0 < clip_epsilon < 1:
             raise ValueError(f"clip_epsilon = {clip_epsilon!r}; allowed: (0, 1)")

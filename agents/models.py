@@ -109,6 +109,16 @@ _TANH_NORMAL_KWARGS = {"low": -1.0, "high": 1.0, "tanh_loc": False}
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 
 
+def normal_log_prob(x: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """Σ over the last axis of the Normal(loc, scale) log-density at x (torch's formula)."""
+    return (-((x - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
+
+
+def tanh_log_det(pre: torch.Tensor) -> torch.Tensor:
+    """log |d tanh(x) / dx| per element, in the stable form of TorchRL's TanhTransform."""
+    return 2.0 * (math.log(2.0) - pre - torch.nn.functional.softplus(-2.0 * pre))
+
+
 def tanh_normal_sample(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(action, log-prob) of one draw of ``TanhNormal(loc, scale, low=-1, high=1, tanh_loc=False)``:
     its ``rsample_and_log_prob``, op for op, so the same bits from the same random state
@@ -122,9 +132,7 @@ def tanh_normal_sample(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Te
     pre = loc + eps * scale
     lim = 1.0 - torch.finfo(loc.dtype).resolution
     action = pre.tanh().clamp(-lim, lim)
-    log_prob = (-((pre - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(-1)
-    log_det = 2.0 * (math.log(2.0) - pre - torch.nn.functional.softplus(-2.0 * pre))
-    return action, log_prob - log_det.sum(-1)
+    return action, normal_log_prob(pre, loc, scale) - tanh_log_det(pre).sum(-1)
 
 
 def sampling_head(actor) -> nn.Module | None:

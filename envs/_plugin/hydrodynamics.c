@@ -50,8 +50,13 @@ static const char* const kAttributes[N_ATTR] = {
 
 #define NSTATE 4
 
+#define MAXOWN 16  // actuators of one hull whose forces the fast path sums itself
+
 typedef struct {
-  int leader;        // the first instance of this plugin in the model: runs mj_fwdActuation once
+  int leader;        // the first instance of this plugin in the model
+  int all_own;       // (leader) every hull sums its own actuator forces: no mj_fwdActuation needed
+  int nown;          // > 0: this hull's actuator forces can be summed here (own_actuation); -1: cannot
+  int own[MAXOWN];   // those actuators, ascending (MuJoCo's order of summation)
   int ipsi;          // qpos address of yaw
   int ix, iy, ir;    // dof addresses of x, y, yaw
   double coef[15];   // Xu Xuu Yv Yvv Yuv Yur Nr Nrr Nuv Nur cuv d26 kx ky kn
@@ -135,9 +140,52 @@ static void disturbance_state(const mjModel* m, int instance, mjtNum* state) {
   state[3] = ws == 0.0 ? 0.0 : ws * sin(wd);
 }
 
-static int init(const mjModel* m, mjData* d, int instance) {
-  double v[N_ATTR];
-  read_config(m, instance, v);
+// 1 if body b is body k or one of its ancestors.
+static int is_ancestor(const mjModel* m, int b, int k) {
+  for (; k > 0; k = m->body_parentid[k]) {
+    if (k == b) return 1;
+  }
+  return 0;
+}
+
+// The hull's hydrodynamics needs this state's actuator forces on its three dofs, which MuJoCo
+// computes only after the passive forces. mj_fwdActuation would give them, for all hulls of the
+// model (~9 % of an mj_step at 16 hulls); for a hull driven only by actuators of the kinds below
+// (a fixed gain on one activation, no bias, joint or site transmissions) the sum is formed here
+// instead, as mj_fwdActuation forms it: force = gain * act (+ 0 bias, then its force range),
+// then qfrc_actuator = moment' * force, rows in actuator order, from zero. Writes those
+// actuators (ascending) into own and returns their count, or -1 where any actuator reaching
+// the hull, or a joint-level limit on its dofs, is of another kind.
+static int own_actuators(const mjModel* m, int b, int j, int own[MAXOWN]) {
+  for (int k = j; k < j + 3; k++) {
+    if (m->jnt_actfrclimited[k] || (m->flg_gravcomp && m->jnt_actgravcomp[k])) return -1;
+  }
+  int n = 0;
+  for (int i = 0; i < m->nactuator; i++) {
+    int trn = m->actuator_trntype[i], reaches;
+    if (trn == mjTRN_JOINT || trn == mjTRN_JOINTINPARENT) {
+      reaches = m->jnt_bodyid[m->actuator_trnid[2 * i]] == b;
+    } else if (trn == mjTRN_SITE) {
+      int s0 = m->actuator_trnid[2 * i], s1 = m->actuator_trnid[2 * i + 1];
+      reaches = is_ancestor(m, b, m->site_bodyid[s0]) || (s1 >= 0 && is_ancestor(m, b, m->site_bodyid[s1]));
+    } else {
+      return -1;  // tendons, slider-cranks, bodies: the dofs they reach are not traced here
+    }
+    if (!reaches) continue;
+    int dyn = m->actuator_dyntype[i];
+    if (m->actuator_gaintype[i] != mjGAIN_FIXED || m->actuator_biastype[i] != mjBIAS_NONE ||
+        !(dyn == mjDYN_INTEGRATOR || dyn == mjDYN_FILTER || dyn == mjDYN_FILTEREXACT) ||
+        m->actuator_actnum[i] != 1 || m->actuator_actearly[i] || m->actuator_plugin[i] >= 0 ||
+        m->actuator_outnum[i] != 1 || n == MAXOWN) {
+      return -1;
+    }
+    own[n++] = i;
+  }
+  return n;
+}
+
+// The hull body of an instance and its first joint; mju_error where the model does not fit.
+static int hull_body(const mjModel* m, int instance, int* joint) {
   const char* name = mj_getPluginConfig(m, instance, "body");
   int b = name ? mj_name2id(m, mjOBJ_BODY, name) : -1;
   if (b < 0) {
@@ -152,11 +200,30 @@ static int init(const mjModel* m, mjData* d, int instance) {
     mju_error("dockbench.hydrodynamics: body '%s' must carry joints slide x, slide y, hinge yaw, in this order",
               name);
   }
+  *joint = j;
+  return b;
+}
+
+static int init(const mjModel* m, mjData* d, int instance) {
+  double v[N_ATTR];
+  read_config(m, instance, v);
+  const char* name = mj_getPluginConfig(m, instance, "body");
+  int j, b = hull_body(m, instance, &j);
   Hull* h = (Hull*)calloc(1, sizeof(Hull));
   if (!h) return -1;
   h->leader = 1;
   for (int i = 0; i < instance; i++) {
     if (m->plugin[i] == m->plugin[instance]) h->leader = 0;
+  }
+  h->nown = own_actuators(m, b, j, h->own);
+  if (h->leader) {  // whether any hull of the model needs mj_fwdActuation
+    h->all_own = 1;
+    for (int i = instance; i < m->nplugin && h->all_own; i++) {
+      int own[MAXOWN], ji, bi;
+      if (m->plugin[i] != m->plugin[instance]) continue;
+      bi = hull_body(m, i, &ji);
+      if (own_actuators(m, bi, ji, own) < 0) h->all_own = 0;
+    }
   }
   h->ix = m->jnt_dofadr[j];
   h->iy = m->jnt_dofadr[j + 1];
@@ -224,12 +291,40 @@ static void reset(const mjModel* m, mjtNum* plugin_state, void* plugin_data, int
   disturbance_state(m, instance, plugin_state);
 }
 
+// qfrc_actuator at the hull's dofs x, y, yaw, to mj_fwdActuation's bits (own_actuators).
+static void own_actuation(const mjModel* m, const mjData* d, const Hull* h, double* ax, double* ay, double* an) {
+  double sx = 0.0, sy = 0.0, sn = 0.0;
+  for (int k = 0; k < h->nown; k++) {
+    int i = h->own[k];
+    double f = m->actuator_gainprm[mjNGAIN * i] * d->act[m->actuator_actadr[i]];
+    f += 0.0;  // the bias
+    if (m->actuator_forcelimited[i]) {
+      const mjtNum* range = m->actuator_forcerange + 2 * i;
+      f = f < range[0] ? range[0] : (f > range[1] ? range[1] : f);
+    }
+    if (!f) continue;  // as mju_mulMatTVecSparse skips a zero force
+    int row = m->actuator_outadr[i], adr = d->moment_rowadr[row], nnz = d->moment_rownnz[row];
+    for (int e = adr; e < adr + nnz; e++) {
+      int col = d->moment_colind[e];
+      if (col == h->ix) {
+        sx += d->actuator_moment[e] * f;
+      } else if (col == h->iy) {
+        sy += d->actuator_moment[e] * f;
+      } else if (col == h->ir) {
+        sn += d->actuator_moment[e] * f;
+      }
+    }
+  }
+  *ax = sx, *ay = sy, *an = sn;
+}
+
 static void compute(const mjModel* m, mjData* d, int instance, int capability_bit) {
   const Hull* h = (const Hull*)d->plugin_data[instance];
   if (!h || !(capability_bit & mjPLUGIN_PASSIVE)) return;
-  // The acceleration solve needs the actuator forces of this state, which MuJoCo computes only
-  // after the passive forces; it recomputes the same values afterwards.
-  if (h->leader) mj_fwdActuation(m, d);
+  // The acceleration solve needs the actuator forces of this state (own_actuators). Options that
+  // change what mj_fwdActuation sums (actuation off, actuator groups off, sleeping) take its path.
+  int own = h->nown >= 0 && !mjDISABLED(mjDSBL_ACTUATION) && !m->opt.disableactuator && !mjENABLED(mjENBL_SLEEP);
+  if (h->leader && !(own && h->all_own)) mj_fwdActuation(m, d);  // MuJoCo recomputes the same values later
   const mjtNum* st = d->plugin_state + m->plugin_stateadr[instance];
   const double* q = h->coef;
   const double Xu = q[0], Xuu = q[1], Yv = q[2], Yvv = q[3], Yuv = q[4], Yur = q[5], Nr = q[6], Nrr = q[7],
@@ -244,9 +339,15 @@ static void compute(const mjModel* m, mjData* d, int instance, int capability_bi
   double psi = d->qpos[h->ipsi];
   double c = cos(psi), s = sin(psi);
   double qx = d->qvel[ix], qy = d->qvel[iy], r = d->qvel[ir];
-  double Fx = f_act[ix] + f_app[ix] + f_pas[ix];
-  double Fy = f_act[iy] + f_app[iy] + f_pas[iy];
-  double Fn = f_act[ir] + f_app[ir] + f_pas[ir];
+  double ax, ay, an;
+  if (own) {
+    own_actuation(m, d, h, &ax, &ay, &an);
+  } else {
+    ax = f_act[ix], ay = f_act[iy], an = f_act[ir];
+  }
+  double Fx = ax + f_app[ix] + f_pas[ix];
+  double Fy = ay + f_app[iy] + f_pas[iy];
+  double Fn = an + f_app[ir] + f_pas[ir];
   double u = c * qx + s * qy, v = c * qy - s * qx;
   double cx = st[0], cy = st[1];
   double ur = u - (c * cx + s * cy), vr = v - (c * cy - s * cx);

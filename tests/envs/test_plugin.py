@@ -50,7 +50,7 @@ def random_state(rng, m, d):
     d.qpos[3:5] = rng.uniform(-1.5, 1.5, 2)
     d.act[:3] = rng.uniform(-50, 100, 3)
     d.act[3:5] = d.qpos[3:5]
-    d.ctrl[:] = rng.uniform(-1, 1, m.nu) * [100, 100, 50, 0.4, 0.4]
+    d.ctrl[:5] = rng.uniform(-1, 1, 5) * [100, 100, 50, 0.4, 0.4]
     d.qfrc_applied[:3] = rng.normal(0, 2e4, 3)
 
 
@@ -77,6 +77,113 @@ def test_plugin_force_equals_applier_force_bit_for_bit(weather):
         mujoco.mj_fwdVelocity(mp, dp)
         assert np.array_equal(dp.qfrc_passive, expect)
         assert np.abs(expect[:3]).max() > 1e3  # the forces are not trivially zero
+
+
+def _extra_motor_on_x(spec):  # a stateless actuator on the hull: its forces are not summed by the plugin
+    spec.add_actuator(name="push", target="x", trntype=mujoco.mjtTrn.mjTRN_JOINT, gainprm=[1.0] + [0.0] * 9)
+
+
+def _extra_tendon_motor(spec):  # a tendon actuator: the plugin does not trace which dofs it reaches
+    t = spec.add_tendon(name="turn")
+    t.wrap_joint("yaw", 1.0)
+    spec.add_actuator(name="twist", target="turn", trntype=mujoco.mjtTrn.mjTRN_TENDON, gainprm=[1.0] + [0.0] * 9)
+
+
+def _force_limited_thrust(spec):  # force ranges clip the thrust: the plugin clips as MuJoCo does
+    for a in spec.actuators:
+        if a.name.endswith("_thrust"):
+            a.forcelimited, a.forcerange = mujoco.mjtLimited.mjLIMITED_TRUE, [-20e3, 60e3]
+
+
+def _no_actuation(m):
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION
+
+
+def _group_0_off(m):  # the thrusters' group
+    m.opt.disableactuator = 1
+
+
+@needs_plugin
+@pytest.mark.parametrize("edit_spec, edit_model", [
+    (None, None), (_extra_motor_on_x, None), (_extra_tendon_motor, None), (_force_limited_thrust, None),
+    (None, _no_actuation), (None, _group_0_off)],
+    ids=["thrusters", "motor-on-x", "tendon-motor", "force-limited", "actuation-off", "group-off"])
+def test_plugin_sums_the_actuator_forces_as_mj_fwdActuation_does(edit_spec, edit_model):
+    """The plugin needs the actuator forces on the hull before MuJoCo computes them. It sums them itself
+    where the hull's actuators allow it (fixed gain on one activation, joint or site transmission) and
+    calls mj_fwdActuation otherwise; either way its share of qfrc_passive is the applier's, which reads
+    MuJoCo's own qfrc_actuator, to the bit."""
+    specs = []
+    for with_plugin in (True, False):
+        spec = mujoco.MjSpec.from_file(str(VESSEL))
+        if edit_spec is not None:
+            edit_spec(spec)
+        if with_plugin:
+            plugin.add_instances(spec, [""], **WEATHER)
+        specs.append(spec)
+    mp, mk = (s.compile() for s in specs)
+    for m in (mp, mk):
+        if edit_model is not None:
+            edit_model(m)
+    dp, dk = mujoco.MjData(mp), mujoco.MjData(mk)
+    h = hy.HullHydrodynamics(mk, [""], **WEATHER)
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        random_state(rng, mk, dk)
+        dk.ctrl[5:] = rng.uniform(-3e4, 3e4, mk.nu - 5)
+        for name in ("qpos", "qvel", "act", "ctrl", "qfrc_applied"):
+            getattr(dp, name)[:] = getattr(dk, name)
+        mujoco.mj_fwdPosition(mk, dk)
+        mujoco.mj_fwdVelocity(mk, dk)
+        mujoco.mj_fwdActuation(mk, dk)
+        expect = dk.qfrc_passive.copy()
+        expect[:3] += h.generalized_force(dk)[0]
+        mujoco.mj_fwdPosition(mp, dp)
+        mujoco.mj_fwdVelocity(mp, dp)
+        assert np.array_equal(dp.qfrc_passive, expect)
+    # the case is what it says: actuator forces on the hull, or none where actuation is off
+    assert (np.abs(dk.qfrc_actuator[:3]).max() > 1e3) == (edit_model is None)
+    if edit_spec is _force_limited_thrust:
+        assert np.any(np.abs(dk.actuator_force[:3] - 1000.0 * dk.act[:3]) > 1.0)  # some thrust clipped
+
+
+@needs_plugin
+@pytest.mark.parametrize("pushed", [None, 0, 2], ids=["all-summed-here", "first-hull-pushed", "last-hull-pushed"])
+def test_hulls_of_one_model_get_their_actuator_forces_whichever_way_each_takes(pushed):
+    """Three hulls in one harbour model. A motor on one hull's x slide makes that hull read MuJoCo's
+    qfrc_actuator (mj_fwdActuation, called once, by the first instance) while the others may sum
+    their own: every hull's force is still the applier's, to the bit."""
+    n = 3
+    prefixes = [compose.hull_prefix(i, n) for i in range(n)]
+    models = []
+    for with_plugin in (True, False):
+        spec = compose.build_spec("trondheim", n_hulls=n, hydrodynamics_plugin=with_plugin)
+        if pushed is not None:
+            spec.add_actuator(name="push", target=prefixes[pushed] + "x", trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                              gainprm=[1.0] + [0.0] * 9)
+        models.append(compose.compile_spec(spec))
+    mp, mk = models
+    dp, dk = mujoco.MjData(mp), mujoco.MjData(mk)
+    h = hy.HullHydrodynamics(mk, prefixes)
+    mk.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    mp.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        dk.qvel[:] = rng.uniform(-1, 1, mk.nv)
+        dk.act[:] = rng.uniform(-50, 100, mk.na)
+        dk.ctrl[:] = rng.uniform(-3e4, 3e4, mk.nu)
+        for name in ("qpos", "qvel", "act", "ctrl"):
+            getattr(dp, name)[:] = getattr(dk, name)
+        mujoco.mj_fwdPosition(mk, dk)
+        mujoco.mj_fwdVelocity(mk, dk)
+        mujoco.mj_fwdActuation(mk, dk)
+        expect = dk.qfrc_passive.copy()
+        np.add.at(expect, h.dof_adr, h.generalized_force(dk))
+        mujoco.mj_fwdPosition(mp, dp)
+        mujoco.mj_fwdVelocity(mp, dp)
+        assert np.array_equal(dp.qfrc_passive, expect)
+    assert mk.nu == 5 * n + (pushed is not None)  # the motor is there
+    assert np.abs(dk.qfrc_actuator[h.dof_adr]).min() > 1.0  # every hull is driven
 
 
 @needs_plugin

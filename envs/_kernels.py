@@ -90,6 +90,51 @@ if AVAILABLE:
 
 
 @numba.njit(cache=True, nogil=True)
+def inside_polygon(x, y, poly):
+    """``geometry.point_in_polygon`` for one point (x, y) and a (n, 2) C-contiguous polygon: the
+    same even-odd test with the same arithmetic, so the same answer, without ~10 NumPy calls
+    (the start sampler asks it once a draw)."""
+    n = poly.shape[0]
+    inside = False
+    for k in range(n):
+        x0, y0 = poly[k, 0], poly[k, 1]
+        x1, y1 = poly[(k + 1) % n, 0], poly[(k + 1) % n, 1]
+        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    return inside
+
+
+@numba.njit(cache=True, nogil=True)
+def set_states(hulls, states, qpos, qvel, qacc, qacc_warmstart, act, ctrl, qpos_adr, dof_adr, az_qpos_adr,
+               az_dof_adr, thrust_actadr, slew_actadr, thrust_act, slew_act, contact):
+    """``HarbourSimulation.set_state`` for hulls (k,) at rest states (k, 6) [x, y, ψ, u, v, r]: the
+    pose, the world-frame velocity (c u - s v, s u + c v, r with the C library's cos and sin), and
+    zeros for the accelerations, the azimuth joints, thrust lags, references and controls."""
+    for k in range(hulls.shape[0]):
+        h = hulls[k]
+        x, y, psi, u, v, r = states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4], states[k, 5]
+        c, s = math.cos(psi), math.sin(psi)
+        qpos[qpos_adr[h, 0]], qpos[qpos_adr[h, 1]], qpos[qpos_adr[h, 2]] = x, y, psi
+        qvel[dof_adr[h, 0]], qvel[dof_adr[h, 1]], qvel[dof_adr[h, 2]] = c * u - s * v, s * u + c * v, r
+        for j in range(dof_adr.shape[1]):
+            qacc[dof_adr[h, j]] = 0.0
+            qacc_warmstart[dof_adr[h, j]] = 0.0
+        for j in range(az_qpos_adr.shape[1]):
+            qpos[az_qpos_adr[h, j]] = 0.0
+        for j in range(az_dof_adr.shape[1]):
+            qvel[az_dof_adr[h, j]] = 0.0
+            qacc[az_dof_adr[h, j]] = 0.0
+            qacc_warmstart[az_dof_adr[h, j]] = 0.0
+        for j in range(thrust_actadr.shape[1]):
+            act[thrust_actadr[h, j]] = 0.0
+            ctrl[thrust_act[h, j]] = 0.0
+        for j in range(slew_actadr.shape[1]):
+            act[slew_actadr[h, j]] = 0.0
+            ctrl[slew_act[h, j]] = 0.0
+        contact[h] = False
+
+
+@numba.njit(cache=True, nogil=True)
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 

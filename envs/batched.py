@@ -231,11 +231,12 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
 
     def _reset_hulls(self, glob: np.ndarray, obs: np.ndarray) -> None:
         """Autoreset the vessels ``glob`` (global indices) from their own generators; write their obs."""
-        for sl, ep in zip(self.slices, self.chunks):
-            sel = glob[(glob >= sl.start) & (glob < sl.stop)]
-            if sel.size:
-                sensed = self._reset_chunk(ep, sel - sl.start, sel)
-                obs[sel] = sensed["obs"][sel - sl.start]
+        glob = np.sort(glob)
+        models = self.chunk_of[glob]
+        for k in np.unique(models):  # only the models that have vessels to reset
+            sl, sel = self.slices[k], glob[models == k]
+            sensed = self._reset_chunk(self.chunks[k], sel - sl.start, sel)
+            obs[sel] = sensed["obs"][sel - sl.start]
 
     def step(self, actions):
         a = check_actions(actions, (self.num_envs, 5))

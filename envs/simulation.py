@@ -146,7 +146,7 @@ class HarbourSimulation:
         self.hydro = hydrodynamics.HullHydrodynamics(m, self.prefixes, **disturbance)
         if self.uses_plugin:
             self.hydro.drive_plugin(d)  # hydro.set_disturbance then changes the plugin's weather too
-        self._water = self.harbour.water_polygon
+        self._water = np.ascontiguousarray(self.harbour.water_polygon, dtype=np.float64)
         self._fromto = np.zeros(6)
         self.contact = np.zeros(n, dtype=bool)
         # Views and constants resolved once: MjData attribute access costs 0.2-2 µs each.
@@ -207,28 +207,15 @@ class HarbourSimulation:
         given hulls' entries of qpos/qvel/act/ctrl (and the hydrodynamic memory) change.
         """
         hulls = np.atleast_1d(np.asarray(hulls, dtype=np.int64))
-        states = np.asarray(states, dtype=np.float64).reshape(len(hulls), 6)
+        states = np.ascontiguousarray(states, dtype=np.float64).reshape(len(hulls), 6)
+        if hulls.size and not (hulls.min() >= -self.n and hulls.max() < self.n):  # numpy's rule; the kernel has no bounds check
+            raise IndexError(f"hull indices must lie in [-{self.n}, {self.n - 1}], got {hulls.tolist()}")
+        hulls = np.where(hulls < 0, hulls + self.n, hulls)
         d = self.data
-        x, y, psi, u, v, r = states.T
-        # the C library's cos/sin, as the compiled step uses: numpy's SIMD versions differ
-        # between CPUs (AVX2, AVX-512) in the last bit, and so would every trajectory after it
-        c = np.array([math.cos(p) for p in psi])
-        s = np.array([math.sin(p) for p in psi])
-        qa, da = self.qpos_adr[hulls], self.dof_adr[hulls]
-        d.qpos[qa[:, 0]], d.qpos[qa[:, 1]], d.qpos[qa[:, 2]] = x, y, psi
-        d.qvel[da[:, 0]], d.qvel[da[:, 1]], d.qvel[da[:, 2]] = c * u - s * v, s * u + c * v, r
-        d.qacc[da] = 0.0
-        d.qpos[self.az_qpos_adr[hulls]] = 0.0
-        d.qvel[self.az_dof_adr[hulls]] = 0.0
-        d.qacc[self.az_dof_adr[hulls]] = 0.0
-        d.qacc_warmstart[da] = 0.0
-        d.qacc_warmstart[self.az_dof_adr[hulls]] = 0.0
-        d.act[self.thrust_actadr[hulls]] = 0.0
-        d.act[self.slew_actadr[hulls]] = 0.0
-        d.ctrl[self.thrust_act[hulls]] = 0.0
-        d.ctrl[self.slew_act[hulls]] = 0.0
+        _kernels.set_states(hulls, states, d.qpos, d.qvel, d.qacc, d.qacc_warmstart, d.act, d.ctrl, self.qpos_adr,
+                            self.dof_adr, self.az_qpos_adr, self.az_dof_adr, self.thrust_actadr, self.slew_actadr,
+                            self.thrust_act, self.slew_act, self.contact)
         self.hydro.reset(hulls)
-        self.contact[hulls] = False
 
     def pose(self) -> np.ndarray:
         """(n, 3) world pose [x, y, ψ] (m, m, rad, ψ wrapped)."""
@@ -437,7 +424,7 @@ class HarbourSimulation:
         if not (xmin <= x <= xmax and ymin <= y <= ymax):
             return "bounds", math.nan
         # Inside the water's outline; obstacles are MuJoCo's to judge (below).
-        if not geometry.point_in_polygon(np.array([[x, y]]), self._water)[0]:
+        if not _kernels.inside_polygon(x, y, self._water):
             return "water", math.nan
         distance = self.start_clearance(hull, start)
         if not (distance >= clearance and distance > 0.0):

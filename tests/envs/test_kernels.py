@@ -223,3 +223,25 @@ def test_simulation_refuses_copies():
     with pytest.raises(TypeError, match="cannot be copied"):
         pickle.dumps(sim)
     sim.close()
+
+
+@pytest.mark.parametrize("name", ["trondheim", "basin", "vagen"])
+def test_compiled_point_in_polygon_answers_as_the_numpy_test(name):
+    """The start sampler's compiled even-odd test against ``geometry.point_in_polygon`` for every
+    polygon of each harbour (its water and each obstacle): random points over the bounds, and points
+    at the vertices' own x and y levels, where the ray meets vertices and horizontal edges."""
+    from envs import geometry
+    from envs.harbour import HARBOURS
+
+    h = HARBOURS[name]
+    rng = np.random.default_rng(2)
+    xmin, ymin, xmax, ymax = h.bounds
+    for poly in [h.water_polygon, *h.obstacle_polygons]:
+        poly = np.ascontiguousarray(poly, dtype=np.float64)
+        pts = np.column_stack([rng.uniform(xmin, xmax, 3000), rng.uniform(ymin, ymax, 3000)])
+        level = np.column_stack([rng.uniform(xmin, xmax, len(poly)), poly[:, 1]])
+        pts = np.concatenate([pts, level, poly, poly + [0.5, 0.0]])
+        expect = geometry.point_in_polygon(pts, poly)
+        got = np.array([_kernels.inside_polygon(x, y, poly) for x, y in pts])
+        assert np.array_equal(got, expect)
+        assert 0 < expect.sum() < len(pts)  # both answers occur

@@ -245,3 +245,27 @@ def test_compiled_point_in_polygon_answers_as_the_numpy_test(name):
         got = np.array([_kernels.inside_polygon(x, y, poly) for x, y in pts])
         assert np.array_equal(got, expect)
         assert 0 < expect.sum() < len(pts)  # both answers occur
+
+
+def test_set_state_places_hulls_as_numpy_indexing_would_and_refuses_other_indices():
+    """The compiled set_state: the pose, the world-frame velocity from the body frame (the C
+    library's cos and sin), zeroed lags and references; negative indices count from the end
+    as NumPy's do, and an index outside [-n, n) is refused before anything is written."""
+    from envs.simulation import HarbourSimulation
+
+    sim = HarbourSimulation(3)
+    d = sim.data
+    d.act[:] = 7.0
+    start = np.array([-120.0, 60.0, 2.3, 3.0, -0.4, 0.05])
+    sim.set_state([-1], start[None])
+    x, y, psi, u, v, r = start
+    c, s = math.cos(psi), math.sin(psi)
+    assert np.array_equal(d.qpos[sim.qpos_adr[2]], [x, y, psi])
+    assert np.array_equal(d.qvel[sim.dof_adr[2]], [c * u - s * v, s * u + c * v, r])
+    assert np.all(d.act[sim.thrust_actadr[2]] == 0.0) and np.all(d.act[sim.slew_actadr[2]] == 0.0)
+    assert np.all(d.act[sim.thrust_actadr[:2]] == 7.0)  # the other hulls are untouched
+    before = d.qpos.copy()
+    with pytest.raises(IndexError, match=r"hull indices must lie in \[-3, 2\]"):
+        sim.set_state([0, 3], np.zeros((2, 6)))
+    assert np.array_equal(d.qpos, before)
+    sim.close()

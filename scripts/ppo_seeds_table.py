@@ -2,7 +2,10 @@
 ``scripts/ppo_seeds.sh`` fills, plus the shipped file, scored on the 1000 test starts.
 
 Usage: ``python scripts/ppo_seeds_table.py RUN_DIR ... [--keep results/ppo/seeds.json]
-[--shipped-eval results/ppo/eval_1000.json] [--out results/ppo/seeds]``.
+[--shipped-eval results/ppo/eval_1000.json] [--out results/ppo/seeds]``; a candidate recipe's
+runs: ``... --candidate NAME --against results/ppo/seeds.json --out results/ppo/seeds_NAME``,
+which adds the candidate − recipe differences seed by seed (the same seed, CPU kind and precision),
+with a paired t-interval over the seeds.
 Each RUN_DIR needs ``TRAINED`` (wall seconds), ``progress.csv``, ``selection.json``,
 ``provenance.json`` and ``eval_1000_policy.json`` / ``eval_1000_selected_policy.json``
 (``agents.outcome_rates --out``). ``--keep``: the rows of an earlier table (runs made on other
@@ -58,12 +61,61 @@ def run_row(run: Path) -> dict:
            "threads": cfg["optim"]["threads"],
            "cpu": json.loads((run / "provenance.json").read_text())["machine"]["cpu"],
            "git_revision": json.loads((run / "provenance.json").read_text())["git_revision"],
-           "selected": Path(sel["selected"]).name}
+           "selected": Path(sel["selected"]).name,
+           "command": json.loads((run / "provenance.json").read_text()).get("command")}
     for which in ("policy", "selected_policy"):
         ev = json.loads((run / f"eval_1000_{which}.json").read_text())
         row[f"{which}_frames"] = ev.get("policy_frames")
         row[f"{which}_text"], row[which] = _cell(ev)
     return row
+
+
+def _overrides(commands: list[str]) -> list[str]:
+    """The recipe overrides the runs' ``dockbench train`` commands share (what ``ppo_seeds.sh`` takes
+    after ``--``): their key=value words but the seed and the script's own."""
+    own = ("seed=", "logging.progress_bar=")
+    sets = [[w for w in c.split() if "=" in w and not w.startswith("--") and not w.startswith(own)] for c in commands]
+    if any(x != sets[0] for x in sets):
+        raise ValueError(f"the runs were trained with different overrides: {sets}")
+    return sets[0] if sets else []
+
+
+def _kind(r: dict) -> tuple:
+    """What makes two runs of one seed comparable: the learner's precision and the CPU's vector ISA."""
+    return bool(r["bf16"]), "avx512f" in r["cpu"]["isa"]
+
+
+def against_recipe(rows: list[dict], recipe_rows: list[dict]) -> tuple[str, list[dict]]:
+    """Markdown and records of candidate − recipe, selected files on the test starts, for every seed
+    both have run on the same kind of machine (``_kind``), with a paired t-interval over those seeds."""
+    from common.stats import t_interval
+
+    pairs = []
+    for r in rows:
+        same = [q for q in recipe_rows if q["seed"] == r["seed"] and _kind(q) == _kind(r)]
+        if same:
+            q = same[-1]
+            pairs.append({"seed": r["seed"], "candidate": r["run"], "recipe": q["run"],
+                          "docked_diff": r["selected_policy"]["docked"] - q["selected_policy"]["docked"],
+                          "crashed_diff": r["selected_policy"]["crashed"] - q["selected_policy"]["crashed"],
+                          "recipe_text": q["selected_policy_text"], "candidate_text": r["selected_policy_text"]})
+    if not pairs:
+        return "No seed of these runs has a recipe run on the same kind of machine to compare with.", pairs
+    body = [[str(x["seed"]), x["recipe_text"], x["candidate_text"], f"{100 * x['docked_diff']:+.1f}",
+             f"{100 * x['crashed_diff']:+.1f}"] for x in pairs]
+    summary = []
+    for key, label in (("docked_diff", "docked"), ("crashed_diff", "crashed")):
+        m, lo, hi = t_interval([x[key] for x in pairs])
+        summary.append(f"{label} {100 * m:+.1f} points" + ("" if lo is None else f" [{100 * lo:+.1f}, {100 * hi:+.1f}]"))
+    from common.io import markdown_table
+
+    md = "\n".join([
+        "Candidate − recipe, seed by seed (selected files, the same 1000 test starts; a recipe run of the "
+        "same seed with the same learner precision and vector ISA):", "",
+        markdown_table(["seed", "recipe", "candidate", "docked (points)", "crashed (points)"], body), "",
+        f"Mean over the {len(pairs)} seeds with a paired 95 % t-interval (seeds as the repeats): "
+        + "; ".join(summary) + "."])
+    return md, pairs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,7 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", type=Path, default=None, help="an earlier table's JSON whose rows stay")
     p.add_argument("--shipped-eval", type=Path, default=committed("results", "ppo", "eval_1000.json"))
     p.add_argument("--out", type=Path, default=output("results", "ppo", "seeds"))
+    p.add_argument("--candidate", default=None, help="the runs are of this candidate recipe, not the shipped one")
+    p.add_argument("--against", type=Path, default=None,
+                   help="the recipe's seed table JSON to compare the candidate's runs with, seed by seed")
     args = p.parse_args(argv)
+    if args.against is not None and args.candidate is None:
+        p.error("--against compares a candidate recipe: give its --candidate NAME")
     kept = []
     if args.keep is not None:
         old = json.loads(args.keep.read_text())
@@ -107,9 +164,23 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['policy_text']} ({r['policy']['verdict']})",
                      f"`{r['selected']}` ({(r['selected_policy_frames'] or 0) / 1e6:.2f} M)",
                      r["selected_policy_text"], r["selected_policy"]["verdict"]])
+    commands = list(dict.fromkeys(r.get("command", "") for r in rows if r.get("command")))
+    if args.candidate is not None:
+        title = f"A candidate PPO recipe over training seeds: {args.candidate}"
+        lead = (f"The candidate `{args.candidate}`: `dockbench train` with the overrides in its runs' commands "
+                f"({'; '.join(f'`{c}`' for c in commands)}), one seed at a time, ")
+    else:
+        title = "The shipped PPO recipe over training seeds"
+        lead = "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time, "
+    comparison, pairs = "", []
+    if args.against is not None:
+        comparison, pairs = against_recipe(rows, json.loads(args.against.read_text())["runs"])
+    regen = (f"bash scripts/ppo_seeds.sh {' '.join(dict.fromkeys(str(r['seed']) for r in rows))}" if args.candidate is None
+             else f"bash scripts/ppo_seeds.sh --name {args.candidate} "
+                  f"{' '.join(dict.fromkeys(str(r['seed']) for r in rows))} -- {' '.join(_overrides(commands))}")
     md = "\n".join([
-        "# The shipped PPO recipe over training seeds", "",
-        "Plain `dockbench train seed=S` (the defaults are the shipped recipe), one seed at a time, "
+        f"# {title}", "",
+        lead +
         "each with the machine to itself; the CPU and the learner's precision of each run beside it "
         "(`optim.autocast_bf16=auto` turns bf16 on only where the CPU runs it natively, so a seed "
         "trains other bits on another CPU). The file to ship is chosen by "
@@ -119,11 +190,14 @@ def main(argv: list[str] | None = None) -> int:
         "the run's own clock (`progress.csv`): other jobs on the same cores slow it.", "",
         markdown_table(["run", "CPU, learner", "training (wall, frames)", "final file", "selected file", "selected: on the test starts",
                         "selected: goal"], body), "",
-        f"Regenerate: `bash scripts/ppo_seeds.sh {' '.join(dict.fromkeys(str(r['seed']) for r in rows))}` on each "
+        *([comparison, ""] if comparison else []),
+        f"Regenerate: `{regen}` on each "
         f"row's CPU, then `{prov['command']}` (git {prov['git_revision']}, {prov['date_utc']}; "
         f"table made on {cpu['model']}). The runs' own revisions: "
         + ", ".join(f"{r['run']} {r.get('git_revision', '')[:12] or 'not recorded'}" for r in rows) + ".", ""])
-    write_json(args.out.with_suffix(".json"), {"provenance": prov, "shipped": ship_row, "runs": rows})
+    write_json(args.out.with_suffix(".json"), {"provenance": prov, "shipped": ship_row, "runs": rows,
+                                               **({"candidate": args.candidate} if args.candidate else {}),
+                                               **({"against_recipe": pairs} if args.against is not None else {})})
     write_atomic(args.out.with_suffix(".md"), md)
     print(md)
     return 0

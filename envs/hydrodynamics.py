@@ -56,7 +56,10 @@ Four ways to apply it (same arithmetic, same trajectories, tested):
   ``models/xml/scene.xml``), it adds these forces inside every ``mj_step``, in
   any MuJoCo program; the envs use it where it is built. It does the kernel's
   operations in its order and builds K with ``mass_inverse``'s, so it steps a
-  hull to the same bits.
+  hull to the same bits. F's actuator share it sums itself, as
+  ``mj_fwdActuation`` does, for a hull whose actuators are all fixed gains on
+  one activation through joints or sites (Gunnerus' are); otherwise it calls
+  ``mj_fwdActuation`` once per step for the model, as the other paths do.
 
 * the envs' compiled control step (``_kernels.physics_step``, see
   ``simulation``): calls ``_hull_forces`` (the N-hull kernel below) between

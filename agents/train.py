@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import os
 
+from common.memory import keep_freed_memory
 from common.threads import learner_wait, passive_wait
 
 learner_wait()  # before torch is imported: they count only then
@@ -119,6 +120,7 @@ def _new_run_dir(out: str | None, cfg: TrainConfig) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    keep_freed_memory()  # the learner's activations are the same sizes batch after batch (common.memory)
     words = ["dockbench", "train", *(sys.argv[1:] if argv is None else argv)]
     if args.resume:
         return _resume(args, words)

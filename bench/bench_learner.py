@@ -72,6 +72,10 @@ def clipppoloss_optimise(trainer, loss, batch) -> dict:
 def main(argv: list[str] | None = None) -> int:
     from torchrl.objectives import ClipPPOLoss
 
+    from common.memory import keep_freed_memory
+
+    keep_freed_memory()  # as dockbench train
+
     from agents.config import TrainConfig
     from agents.trainer import Trainer
     from common.io import markdown_table, write_atomic, write_json

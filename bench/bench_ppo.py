@@ -94,12 +94,18 @@ def torchrl_run(frames: int, overrides: list[str], eval_episodes: int, seed: int
 # before they sleep): what common.threads.learner_wait changes, in the same run.
 NO_SPIN = ("TorchRL defaults, idle OpenMP threads sleeping at once (GOMP_SPINCOUNT=0: "
            "OMP_WAIT_POLICY=PASSIVE alone)")
+# The defaults again in a child process on glibc's heap defaults, which hand freed memory back
+# to the kernel (common.memory): what keep_freed_memory changes, in the same run.
+HEAP_DEFAULT = "TorchRL defaults, glibc's heap defaults (freed memory handed back to the kernel)"
 
 
-def torchrl_run_child(frames: int, overrides: list[str], eval_episodes: int, seed: int, env: dict) -> dict:
+def torchrl_run_child(frames: int, overrides: list[str], eval_episodes: int, seed: int, env: dict,
+                      keep_memory: bool = True) -> dict:
     """``torchrl_run`` in a fresh interpreter with ``env`` added to its environment (thread
-    settings count only before torch loads)."""
-    code = ("import json, sys; from bench.bench_ppo import torchrl_run; "
+    settings count only before torch loads); ``keep_memory=False``: glibc's heap defaults, not
+    ``common.memory.keep_freed_memory`` as dockbench train sets."""
+    code = ("import json, sys; from bench.bench_ppo import torchrl_run; from common.memory import keep_freed_memory; "
+            f"{'keep_freed_memory(); ' if keep_memory else ''}"
             "print('RESULT ' + json.dumps(torchrl_run(*json.loads(sys.argv[1]))))")
     out = subprocess.run([sys.executable, "-c", code, json.dumps([frames, overrides, eval_episodes, seed])],
                          env={**os.environ, **env}, capture_output=True, text=True, check=True)
@@ -229,7 +235,10 @@ def sb3_run(frames: int, eval_episodes: int, seed: int, threads: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     from common.io import markdown_table, write_atomic, write_json
+    from common.memory import keep_freed_memory
     from common.provenance import provenance
+
+    keep_freed_memory()  # as dockbench train, for every configuration and SB3 alike
 
     p = argparse.ArgumentParser(prog="python -m bench.bench_ppo", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="few frames, one variant (smoke)")
@@ -284,6 +293,10 @@ def main(argv: list[str] | None = None) -> int:
             runs.setdefault(NO_SPIN, []).append(torchrl_run_child(frames, [], ev_n, args.seed, {"GOMP_SPINCOUNT": "0"}))
             overrides[NO_SPIN] = []
             print(json.dumps({"name": NO_SPIN, "repeat": rep, **runs[NO_SPIN][-1]}), flush=True)
+            runs.setdefault(HEAP_DEFAULT, []).append(torchrl_run_child(frames, [], ev_n, args.seed, {},
+                                                                       keep_memory=False))
+            overrides[HEAP_DEFAULT] = []
+            print(json.dumps({"name": HEAP_DEFAULT, "repeat": rep, **runs[HEAP_DEFAULT][-1]}), flush=True)
         if not args.no_sb3:
             runs.setdefault(sb3_name, []).append(sb3_run(frames, ev_n, args.seed, threads=2))
             overrides[sb3_name] = []
@@ -311,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
     ratio += paired_ratio(runs, NO_SPIN, default, "optim_us_per_sample_epoch",
                           "Learner µs per sample-epoch, threads sleeping at once / the defaults' short spin "
                           "(above 1: the spin is faster)", 1.0)
+    ratio += paired_ratio(runs, HEAP_DEFAULT, default, "optim_us_per_sample_epoch",
+                          "Learner µs per sample-epoch, glibc's heap defaults / freed memory kept "
+                          "(above 1: keeping it is faster)", 1.0)
     md = (f"# PPO speed: TorchRL vs Stable-Baselines3\n\n"
           f"CPU: {cpu['model']} ({', '.join(cpu['isa'])}), {prov['machine']['cpus']} cores. {bf16_line}.\n\n"
           f"{table}\n\n{ratio}"

@@ -249,3 +249,44 @@ def test_revision_is_dirty_for_code_changes_not_for_results(tmp_path, monkeypatc
     assert first.startswith(head + "+dirty.") and len(first) == len(head) + 19
     (tmp_path / "code.py").write_text("x = 3\n")
     assert pv.git_revision() not in (first, head)  # the hash names the diff
+
+
+_HEAP_CHURN = """
+import resource, sys
+import numpy as np
+from common.memory import keep_freed_memory
+kept = keep_freed_memory() if sys.argv[1] == "keep" else None
+def churn():  # the learner's pattern: several few-MB blocks alive at once, freed, again
+    for _ in range(30):
+        blocks = [np.ones(400_000) for _ in range(6)]
+        del blocks
+churn()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+churn()
+print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_keep_freed_memory_stops_the_heap_churn_faulting_pages_in(repo):
+    """In a fresh interpreter each (the setting is process-wide): with glibc's defaults the freed
+    blocks go back to the kernel and come back as fresh pages; kept, the same churn faults none."""
+    from common import memory
+
+    if memory._glibc() is None:
+        pytest.skip("not glibc: keep_freed_memory does nothing here")
+    runs = {}
+    for mode in ("default", "keep"):
+        out = subprocess.run([sys.executable, "-c", _HEAP_CHURN, mode], cwd=repo, capture_output=True, text=True,
+                             check=True).stdout.split()
+        runs[mode] = (out[0], int(out[1]))
+    assert runs["keep"][0] == "True"
+    assert runs["default"][1] > 10_000  # 30 rounds of ~19 MB
+    assert runs["keep"][1] < runs["default"][1] / 100
+
+
+@pytest.mark.parametrize("limit", [-1, 2**31, 1.5, True, "1G"])
+def test_keep_freed_memory_refuses_a_bad_limit(limit):
+    from common.memory import keep_freed_memory
+
+    with pytest.raises(ValueError, match=r"limit must be an int number of bytes in \[0, 2147483647\]"):
+        keep_freed_memory(limit)

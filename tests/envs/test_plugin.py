@@ -54,6 +54,21 @@ def random_state(rng, m, d):
     d.qfrc_applied[:3] = rng.normal(0, 2e4, 3)
 
 
+def plugin_and_applier(mp, dp, mk, dk, h):
+    """From the bare model's state in ``dk``: the plugin model's qfrc_passive, and the bare model's
+    plus the applier's ``generalized_force`` (which reads MuJoCo's own qfrc_actuator)."""
+    for name in ("qpos", "qvel", "act", "ctrl", "qfrc_applied"):
+        getattr(dp, name)[:] = getattr(dk, name)
+    mujoco.mj_fwdPosition(mk, dk)
+    mujoco.mj_fwdVelocity(mk, dk)
+    mujoco.mj_fwdActuation(mk, dk)
+    expect = dk.qfrc_passive.copy()
+    np.add.at(expect, h.dof_adr, h.generalized_force(dk))
+    mujoco.mj_fwdPosition(mp, dp)
+    mujoco.mj_fwdVelocity(mp, dp)
+    return dp.qfrc_passive, expect
+
+
 @needs_plugin
 @pytest.mark.parametrize("weather", [{}, WEATHER], ids=["calm", "current+wind"])
 def test_plugin_force_equals_applier_force_bit_for_bit(weather):
@@ -66,16 +81,8 @@ def test_plugin_force_equals_applier_force_bit_for_bit(weather):
     rng = np.random.default_rng(3)
     for _ in range(50):
         random_state(rng, mk, dk)
-        for name in ("qpos", "qvel", "act", "ctrl", "qfrc_applied"):
-            getattr(dp, name)[:] = getattr(dk, name)
-        mujoco.mj_fwdPosition(mk, dk)
-        mujoco.mj_fwdVelocity(mk, dk)
-        mujoco.mj_fwdActuation(mk, dk)
-        expect = dk.qfrc_passive.copy()
-        expect[:3] += h.generalized_force(dk)[0]
-        mujoco.mj_fwdPosition(mp, dp)
-        mujoco.mj_fwdVelocity(mp, dp)
-        assert np.array_equal(dp.qfrc_passive, expect)
+        got, expect = plugin_and_applier(mp, dp, mk, dk, h)
+        assert np.array_equal(got, expect)
         assert np.abs(expect[:3]).max() > 1e3  # the forces are not trivially zero
 
 
@@ -131,16 +138,8 @@ def test_plugin_sums_the_actuator_forces_as_mj_fwdActuation_does(edit_spec, edit
     for _ in range(40):
         random_state(rng, mk, dk)
         dk.ctrl[5:] = rng.uniform(-3e4, 3e4, mk.nu - 5)
-        for name in ("qpos", "qvel", "act", "ctrl", "qfrc_applied"):
-            getattr(dp, name)[:] = getattr(dk, name)
-        mujoco.mj_fwdPosition(mk, dk)
-        mujoco.mj_fwdVelocity(mk, dk)
-        mujoco.mj_fwdActuation(mk, dk)
-        expect = dk.qfrc_passive.copy()
-        expect[:3] += h.generalized_force(dk)[0]
-        mujoco.mj_fwdPosition(mp, dp)
-        mujoco.mj_fwdVelocity(mp, dp)
-        assert np.array_equal(dp.qfrc_passive, expect)
+        got, expect = plugin_and_applier(mp, dp, mk, dk, h)
+        assert np.array_equal(got, expect)
     # the case is what it says: actuator forces on the hull, or none where actuation is off
     assert (np.abs(dk.qfrc_actuator[:3]).max() > 1e3) == (edit_model is None)
     if edit_spec is _force_limited_thrust:
@@ -172,16 +171,8 @@ def test_hulls_of_one_model_get_their_actuator_forces_whichever_way_each_takes(p
         dk.qvel[:] = rng.uniform(-1, 1, mk.nv)
         dk.act[:] = rng.uniform(-50, 100, mk.na)
         dk.ctrl[:] = rng.uniform(-3e4, 3e4, mk.nu)
-        for name in ("qpos", "qvel", "act", "ctrl"):
-            getattr(dp, name)[:] = getattr(dk, name)
-        mujoco.mj_fwdPosition(mk, dk)
-        mujoco.mj_fwdVelocity(mk, dk)
-        mujoco.mj_fwdActuation(mk, dk)
-        expect = dk.qfrc_passive.copy()
-        np.add.at(expect, h.dof_adr, h.generalized_force(dk))
-        mujoco.mj_fwdPosition(mp, dp)
-        mujoco.mj_fwdVelocity(mp, dp)
-        assert np.array_equal(dp.qfrc_passive, expect)
+        got, expect = plugin_and_applier(mp, dp, mk, dk, h)
+        assert np.array_equal(got, expect)
     assert mk.nu == 5 * n + (pushed is not None)  # the motor is there
     assert np.abs(dk.qfrc_actuator[h.dof_adr]).min() > 1.0  # every hull is driven
 

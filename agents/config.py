@@ -316,7 +316,7 @@ def training_dwell_box(e: EnvConfig) -> tuple[float, float, float]:
 
 
 AUTOCAST_BF16_CHOICES = ("auto", True, False)
-ENV_PHYSICS_CHOICES = ("auto", "plugin", "kernel")
+ENV_PHYSICS_CHOICES = ("auto", "plugin", "kernel", "batch")
 COLLECTOR_IMPLS = ("lean", "torchrl")
 
 
@@ -331,7 +331,8 @@ class CollectorConfig:
     # ``threads``); None: every core this process may use. Any count gives the same data.
     env_threads: int | None = None
     # Who applies the water forces in the env's step: "plugin" (the MuJoCo engine plugin),
-    # "kernel" (the compiled kernel) or "auto" (the plugin where it is built). The same bits.
+    # "kernel" (the compiled kernel), "batch" (the plugin, the substeps run by mujoco.batch)
+    # or "auto" (the plugin where it is built). The same bits.
     env_physics: str = "auto"
     # "lean": agents.collect.LeanCollector, one TensorDict per batch; "torchrl": TorchRL's own
     # Collector, which gives the same batches bit for bit (tested) at a few ms more per step

@@ -375,7 +375,9 @@ def main(argv: list[str] | None = None) -> int:
                    "plugin 32": dict(hulls_per_model=32, physics="plugin", threads=1),
                    "kernel default": dict(hulls_per_model=hpm, physics="kernel", threads=1),
                    "plugin 1": dict(hulls_per_model=hpm, physics="plugin", threads=1),
-                   "plugin 2": dict(hulls_per_model=hpm, physics="plugin", threads=2)}
+                   "plugin 2": dict(hulls_per_model=hpm, physics="plugin", threads=2),
+                   "batch 1": dict(hulls_per_model=hpm, physics="batch", threads=1),
+                   "batch 2": dict(hulls_per_model=hpm, physics="batch", threads=2)}
         med, spread, runs = _interleaved({k: (lambda kw=kw: bench_batched(n_env, seconds, args.seed, **kw))
                                           for k, kw in configs.items()}, 1 if args.quick else REPEATS)
         kernel = med["kernel"]
@@ -398,6 +400,17 @@ def main(argv: list[str] | None = None) -> int:
                      f"wall clock; {paired_ratio(runs, 'plugin 2', 'kernel', 1.7)} the compiled-kernel path "
                      f"(32 per model, 1 thread); the same trajectories (tests/envs/test_plugin.py); "
                      f"{spread('plugin 2')}"])
+        rows.append([f"batched env, {n_env} vessels, mujoco.batch with the plugin, 1 thread, the env's default "
+                     f"{hpm} hulls per model, vessel-steps/s", f"{med['batch 1']:,.0f}",
+                     f"{paired_ratio(runs, 'batch 1', 'kernel default', 1.0)} the compiled-kernel path at "
+                     f"{hpm} per model; {med['batch 1'] / med['plugin 1']:.2f}× the plugin on the env's own "
+                     f"MjData; {med['batch 1'] / kernel:.2f}× the baseline (32 per model); {spread('batch 1')}"])
+        rows.append([f"batched env, {n_env} vessels, mujoco.batch with the plugin, 2 threads, the env's default "
+                     f"{hpm} hulls per model, vessel-steps/s", f"{med['batch 2']:,.0f}",
+                     f"wall clock; {paired_ratio(runs, 'batch 2', 'kernel', 1.7)} the compiled-kernel path "
+                     f"(32 per model, 1 thread); {med['batch 2'] / med['plugin 2']:.2f}× the plugin on the "
+                     f"env's own threads; the same trajectories (tests/envs/test_batch_physics.py); "
+                     f"{spread('batch 2')}"])
     # The generalist's training env (its gusts, noise, delay and faults run inside each model's
     # compiled step) against the same vessels in calm water, both on 2 threads.
     hpm_mix = 2 if args.quick else 16

@@ -299,6 +299,8 @@ def _struct_layout():
 
 LAYOUT = _struct_layout() if AVAILABLE else None
 _mj = {k: _load_mj(k) for k in ("mj_step1", "mj_step2", "mj_fwdActuation", "mj_kinematics", "mj_collision")}
+_mj.update({k: _load_mj(k, None, [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int])
+            for k in ("mj_getState", "mj_setState")})
 STEP_AVAILABLE = LAYOUT is not None and all(fn is not None for fn in _mj.values())
 
 if STEP_AVAILABLE:
@@ -333,8 +335,9 @@ if STEP_AVAILABLE:
             return context.get_dummy_value()
         return _nbtypes.void(addr, value), codegen
 
-    _step1, _step2, _fwd_actuation, _kinematics, _collision = (
-        _mj[k] for k in ("mj_step1", "mj_step2", "mj_fwdActuation", "mj_kinematics", "mj_collision"))
+    _step1, _step2, _fwd_actuation, _kinematics, _collision, _get_state, _set_state = (
+        _mj[k] for k in ("mj_step1", "mj_step2", "mj_fwdActuation", "mj_kinematics", "mj_collision", "mj_getState",
+                         "mj_setState"))
     _DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
     @numba.njit(cache=False, nogil=True)
@@ -405,6 +408,16 @@ if STEP_AVAILABLE:
         The arrays come by data address (``refs``, in ``CONTROL_ARRAYS`` order, checked by
         ``control_refs``): numba's dispatch costs ~0.1 µs per array argument and there are ~50.
         """
+        _control(refs, dims, scalars, actions, 0, np.empty((0, 0)))
+
+    @numba.njit(cache=False, nogil=True)
+    def _control(refs, dims, scalars, actions, phase, substeps):
+        """``control_step`` whole (``phase`` 0), or split around its substeps for a caller that
+        steps the physics itself (``batch_begin``, ``batch_end``): phase 1 runs what comes
+        before the substeps and returns whether contacts may be skipped in them (every hull
+        farther than contact_margin from the obstacles, as ``physics_step`` decides); phase 2
+        what comes after, from ``substeps``: the sensordata after each substep (frame_skip,
+        nsensordata), whose contact sensors mark the hulls that touched."""
         model_addr, data_addr, frame_skip, max_steps = dims[0], dims[1], dims[2], dims[3]
         n, nq, nv, na, nu, ngeom, nobst, nparam = dims[4], dims[5], dims[6], dims[7], dims[8], dims[9], dims[10], \
             dims[11]
@@ -447,34 +460,50 @@ if STEP_AVAILABLE:
         # empty arrays): gusts and faults before the physics, the sensor model after the task,
         # each the compiled form of what ``DockingEpisodes.step_python`` runs in Python, in its order.
         gusts, fault, sensed = dims[13] != 0, dims[14], dims[15] != 0
-        if gusts:  # EpisodeWeather.before_step: the gusting wind of this step, to both physics paths
-            wind_speed = C(_pointer(refs[58], f8), n)
-            _weather.gust_kernel(C(_pointer(refs[56], f8), (n, 2)), C(_pointer(refs[57], f8), (n, dims[16])),
-                                 steps, wind_speed)
-            # Gusts on a drawn mean wind are finite and >= 0, so the speeds are always taken.
-            wind_speeds_to_state(wind_speed, C(_pointer(refs[59], f8), (n, 2)), C(_pointer(refs[60], f8), (n, 2)),
-                                 wind, wind_on, C(_pointer(refs[61], f8), dims[17]),
-                                 C(_pointer(refs[62], i8), dims[18]), cur)
-        # The step's own copy of the actions (the caller's stay as given), with ActuatorFaults.apply.
         acts = C(_pointer(refs[65], f8), (n, 5))
-        for i in range(n):
-            for j in range(5):
-                acts[i, j] = actions[i, j]
-        if fault != 0:
-            side, angle = C(_pointer(refs[63], i8), n), C(_pointer(refs[64], f8), n)
-            half, angle_scale = scalars[5], scalars[6]
+        if phase != 2:
+            if gusts:  # EpisodeWeather.before_step: the gusting wind of this step, to both physics paths
+                wind_speed = C(_pointer(refs[58], f8), n)
+                _weather.gust_kernel(C(_pointer(refs[56], f8), (n, 2)), C(_pointer(refs[57], f8), (n, dims[16])),
+                                     steps, wind_speed)
+                # Gusts on a drawn mean wind are finite and >= 0, so the speeds are always taken.
+                wind_speeds_to_state(wind_speed, C(_pointer(refs[59], f8), (n, 2)), C(_pointer(refs[60], f8), (n, 2)),
+                                     wind, wind_on, C(_pointer(refs[61], f8), dims[17]),
+                                     C(_pointer(refs[62], i8), dims[18]), cur)
+            # The step's own copy of the actions (the caller's stay as given), with ActuatorFaults.apply.
             for i in range(n):
-                if fault == 1:  # half thrust: np.clip of the faulty pod's thrust action
-                    a = acts[i, side[i]]
-                    acts[i, side[i]] = -half if a < -half else (half if a > half else a)
-                else:  # stuck: the pod's angle action is its stuck angle
-                    acts[i, 3 + side[i]] = angle[i] / angle_scale
-
-        apply_commands(acts, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
-                       slew_actadr, control_dt, slew_rate, commands)
-        physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, forces, qpos, qvel, qfrc_actuator,
-                     qfrc_applied, qfrc_passive, psi_adr, hydro_dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
-                     geom_is_obstacle, d_o, contact)
+                for j in range(5):
+                    acts[i, j] = actions[i, j]
+            if fault != 0:
+                side, angle = C(_pointer(refs[63], i8), n), C(_pointer(refs[64], f8), n)
+                half, angle_scale = scalars[5], scalars[6]
+                for i in range(n):
+                    if fault == 1:  # half thrust: np.clip of the faulty pod's thrust action
+                        a = acts[i, side[i]]
+                        acts[i, side[i]] = -half if a < -half else (half if a > half else a)
+                    else:  # stuck: the pod's angle action is its stuck angle
+                        acts[i, 3 + side[i]] = angle[i] / angle_scale
+            apply_commands(acts, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
+                           slew_actadr, control_dt, slew_rate, commands)
+        if phase == 1:
+            for i in range(n):
+                if not d_o[i] > contact_margin:
+                    return False
+            return True
+        if phase == 0:
+            physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, forces, qpos, qvel,
+                         qfrc_actuator, qfrc_applied, qfrc_passive, psi_adr, hydro_dof_adr, cur, wind, wind_on, coef,
+                         K, L, geom_hull, geom_is_obstacle, d_o, contact)
+        else:  # physics_step's marks and refresh, after substeps stepped elsewhere
+            sensor = C(_pointer(refs[74], i8), n)
+            for i in range(n):
+                contact[i] = False
+                for k in range(substeps.shape[0]):
+                    if substeps[k, sensor[i]] > 0.0:
+                        contact[i] = True
+            _kinematics(model_addr, data_addr)
+            _collision(model_addr, data_addr)
+            _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
         for i in range(n):
             steps[i] += 1
         sense(model_addr, data_addr, hull_geoms, geom_xpos, obstacle_geoms, obstacle_centre, obstacle_radius,
@@ -493,6 +522,7 @@ if STEP_AVAILABLE:
                 np.arange(n), C(_pointer(refs[68], f8), (n, 6)), pose, nu_, obs, C(_pointer(refs[69], f8), n), berth,
                 C(_pointer(refs[70], f8), (n, 9)), C(_pointer(refs[71], f8), (n, ring, 9)), steps, dims[20],
                 C(_pointer(refs[72], f8), (n, 9)))
+        return False
 
     @numba.njit(cache=False, nogil=True)
     def control_steps(refs, dims, scalars, actions, first_row, models, copies):
@@ -509,11 +539,46 @@ if STEP_AVAILABLE:
         for k in models:
             n, r0 = dims[k, 4], first_row[k]
             control_step(refs[k], dims[k], scalars[k], actions[r0:r0 + n])
-            for j in range(copies.shape[0]):
-                row = copies[j, 2]
-                src = numba.carray(_pointer(refs[k, copies[j, 0]], np.uint8), n * row)
-                dst = numba.carray(_pointer(copies[j, 1] + r0 * row, np.uint8), n * row)
-                dst[:] = src
+            _copy_rows(refs[k], n, r0, copies)
+
+    @numba.njit(cache=False, nogil=True)
+    def _copy_rows(refs, n, r0, copies):
+        """A model's results into rows r0 … r0 + n of the destinations of ``copies`` (``control_steps``)."""
+        for j in range(copies.shape[0]):
+            row = copies[j, 2]
+            src = numba.carray(_pointer(refs[copies[j, 0]], np.uint8), n * row)
+            dst = numba.carray(_pointer(copies[j, 1] + r0 * row, np.uint8), n * row)
+            dst[:] = src
+
+    @numba.njit(cache=False, nogil=True)
+    def batch_begin(refs, dims, scalars, actions, first_row, models, rows, spec):
+        """The first half of ``control_steps`` for models whose substeps ``mujoco.batch`` runs:
+        per model k, what comes before the substeps (``_control`` phase 1), contacts disabled
+        in its model where ``physics_step`` would disable them, and its MjData's state
+        (mjtState ``spec``) copied to address ``rows[k]``, a row of the batch's state."""
+        for k in models:
+            n, r0 = dims[k, 4], first_row[k]
+            far = _control(refs[k], dims[k], scalars[k], actions[r0:r0 + n], 1, np.empty((0, 0)))
+            model_addr, data_addr, layout = dims[k, 0], dims[k, 1], numba.carray(_pointer(refs[k, 8], np.int64), 5)
+            if far:
+                flags = model_addr + layout[4]
+                _store_i32(flags, _load_i32(flags) | _DSBL_CONTACT)
+            _get_state(model_addr, data_addr, rows[k], spec)
+
+    @numba.njit(cache=False, nogil=True)
+    def batch_end(refs, dims, scalars, first_row, models, rows, spec, recorded, copies):
+        """The second half: per model k, its state back from ``rows[k]``, its contacts enabled again,
+        the rest of the step (``_control`` phase 2) from the sensordata after each substep
+        (address ``recorded[k]``: frame_skip rows of nsensordata), and its results copied."""
+        for k in models:
+            n, r0 = dims[k, 4], first_row[k]
+            model_addr, data_addr, layout = dims[k, 0], dims[k, 1], numba.carray(_pointer(refs[k, 8], np.int64), 5)
+            flags = model_addr + layout[4]
+            _store_i32(flags, _load_i32(flags) & ~_DSBL_CONTACT)
+            _set_state(model_addr, data_addr, rows[k], spec)
+            block = numba.carray(_pointer(recorded[k], np.float64), (dims[k, 2], dims[k, 24]))
+            _control(refs[k], dims[k], scalars[k], np.empty((0, 5)), 2, block)
+            _copy_rows(refs[k], n, r0, copies)
 
 
 # (name, dtype, shape) of each array of ``control_step``, in its ``refs`` order; shapes name
@@ -543,10 +608,12 @@ CONTROL_ARRAYS = (
     ("plugin_adr", "i8", ("nadr",)), ("fault_side", "i8", ("n",)), ("fault_angle", "f8", ("n",)),
     ("step_actions", "f8", ("n", 5)), ("noise_pool", "f8", ("n", "pool", 6)), ("noise_used", "i8", ("n",)),
     ("noise", "f8", ("n", 6)), ("heading_bias", "f8", ("n",)), ("measured", "f8", ("n", 9)),
-    ("delay_ring", "f8", ("n", "ring", 9)), ("agent_obs", "f8", ("n", 9)), ("pools_empty", "i8", (1,)))
+    ("delay_ring", "f8", ("n", "ring", 9)), ("agent_obs", "f8", ("n", 9)), ("pools_empty", "i8", (1,)),
+    # each hull's contact sensor in sensordata (the "batch" physics), -1 without
+    ("contact_sensor", "i8", ("n",)))
 CONTROL_DIMS = ("model_addr", "data_addr", "frame_skip", "max_steps", "n", "nq", "nv", "na", "nu", "ngeom", "nobst",
                 "nparam", "hydro_forces", "gusts", "fault", "sensed", "gust_steps", "nstate", "nadr", "pool", "delay",
-                "noisy", "measure", "ring")
+                "noisy", "measure", "ring", "nsensordata")
 CONTROL_SCALARS = ("contact_margin", "control_dt", "slew_rate", "hull_radius", "sensor_range", "half_thrust",
                    "fault_angle_scale")
 FAULT_CODES = {"none": 0, "half_thrust": 1, "stuck": 2}  # the ``fault`` entry of ``dims``

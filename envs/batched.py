@@ -8,7 +8,9 @@ site transmission whose ``mj_transmission`` cost grows with the model's dof
 count, so one model of N hulls costs O(N²) per step (measured: 2-3 µs per hull
 at 16 hulls, 18-30 µs at 256); N vessels use ceil(N / hulls_per_model) models,
 and the models step in parallel on ``threads`` threads (more, smaller models
-share the cores more evenly). Each vessel keeps its own random generator, seeded ``seed + i`` as
+share the cores more evenly). By default their substeps are ``mujoco.batch``'s
+(the engine plugin applies the water forces inside each ``mj_step``) and the
+compiled kernel does the commands, sensing and task around them. Each vessel keeps its own random generator, seeded ``seed + i`` as
 gymnasium's own vector envs do, so vessel i reproduces the single env reset
 with ``seed + i`` step for step (tested).
 
@@ -32,7 +34,7 @@ from gymnasium.vector.utils import batch_space
 from common.threads import compute_threads
 
 from . import task as task_lib
-from . import _kernels
+from . import _kernels, plugin
 from .episodes import CompiledModels, DockingConfig, StepResult, check_actions, parse_start
 
 
@@ -51,8 +53,11 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
     * ``hulls_per_model``: vessels per MuJoCo model (the models are the unit of parallel work);
     * ``threads``: models stepped at once, each on its own thread (default: the cores this
       process may use, ``common.threads.compute_threads``); any count gives the same bits;
-    * ``physics``: ``"plugin"`` (the engine plugin applies the water forces), ``"kernel"``
-      (the compiled kernel does) or ``"auto"`` (the plugin where it is built); the same bits;
+    * ``physics``: ``"batch"`` (the engine plugin applies the water forces and ``mujoco.batch``
+      runs every model's substeps on the env's threads: ``episodes.CompiledModels.use_batch``),
+      ``"plugin"`` (the plugin, each model's substeps on its own MjData), ``"kernel"`` (the
+      compiled kernel applies the forces) or ``"auto"`` (``"batch"`` where the plugin and the
+      compiled step exist, else the kernel); the same bits;
     * ``mix``: a list of keyword-argument dicts, one per variant (``envs.make_mixed_vec``):
       model k is built with ``mix[k % len(mix)]`` under the other keyword arguments, so
       the vessels are split evenly across the variants, one whole model each (domain
@@ -84,6 +89,10 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         self.config = variants[0]
         #: the DockingConfig each model (chunk) was built from
         self.chunk_configs = [variants[i % len(variants)] for i in range(len(self.slices))]
+        if physics == "auto" and plugin.AVAILABLE and _kernels.STEP_AVAILABLE:
+            physics = "batch"
+        if physics == "batch" and not _kernels.STEP_AVAILABLE:
+            raise ValueError("physics 'batch' needs the compiled step (envs._kernels.STEP_AVAILABLE is False)")
         self.chunks = [c.build(sl.stop - sl.start, physics) for c, sl in zip(self.chunk_configs, self.slices)]
         #: (N,) the chunk (model) each vessel lives in
         self.chunk_of = np.repeat(np.arange(len(self.slices)), [sl.stop - sl.start for sl in self.slices])
@@ -96,6 +105,10 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         # in one kernel call a step.
         self._compiled = CompiledModels(self.chunks, self.slices) if _kernels.STEP_AVAILABLE else None
         self._shares = [np.arange(i, len(self.chunks), self.threads, dtype=np.int64) for i in range(self.threads)]
+        #: whether the substeps run through mujoco.batch (physics "batch")
+        self.batched_physics = physics == "batch"
+        if self.batched_physics:
+            self._compiled.use_batch(self.threads)
         self._layout = None  # (row shape, dtype, byte offset, bytes) of each StepResult field, from the first step
         self.sim = self.chunks[0].sim  # the first model: rendering, geometry
         self.single_observation_space, self.single_action_space = self.config.spaces()
@@ -295,6 +308,10 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         if self._compiled is not None:
             acts, copies = np.ascontiguousarray(a, dtype=np.float64), self._copies.copy()
             copies[:, 1] += buf.ctypes.data
+            if self.batched_physics:
+                self._compiled.step_batched(acts, self._shares, copies, self._run_shares)
+                self._compiled.after_step()
+                return res
 
             def share(i: int) -> None:
                 self._compiled.step(acts, self._shares[i], copies)
@@ -305,21 +322,25 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
                     for dst, src in zip(res, self.chunks[k].step_views(a[sl])):
                         dst[sl] = src
 
-        if self.threads == 1:
-            share(0)
-        else:
-            # A forked child inherits the pool object but not its threads: it needs its own.
-            if self._pool is None or self._pool_pid != os.getpid():
-                self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="asv-docking")
-                self._pool_pid = os.getpid()
-            # The calling thread takes share 0 rather than wait: threads - 1 hand-offs a step.
-            futures = [self._pool.submit(share, i) for i in range(1, self.threads)]
-            share(0)
-            for f in futures:
-                f.result()
+        self._run_shares(share)
         if self._compiled is not None:
             self._compiled.after_step()
         return res
+
+    def _run_shares(self, share) -> None:
+        """``share(i)`` for every thread's share i of the models, on the env's threads."""
+        if self.threads == 1:
+            share(0)
+            return
+        # A forked child inherits the pool object but not its threads: it needs its own.
+        if self._pool is None or self._pool_pid != os.getpid():
+            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="asv-docking")
+            self._pool_pid = os.getpid()
+        # The calling thread takes share 0 rather than wait: threads - 1 hand-offs a step.
+        futures = [self._pool.submit(share, i) for i in range(1, self.threads)]
+        share(0)
+        for f in futures:
+            f.result()
 
     def _result_in(self, buf: np.ndarray) -> StepResult:
         """A StepResult whose fields are views of ``buf`` (``_layout``: row shape, dtype, byte offset, bytes)."""

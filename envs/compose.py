@@ -83,7 +83,7 @@ FOLLOW_POS = (0.0, -70.0, 70.0)  # m, south of and above the hull
 FOLLOW_XYAXES = (1.0, 0.0, 0.0, 0.0, 1.0, 1.0)  # looks north and 45° down
 
 _ALLOWED_KWARGS = ("harbour", "n_hulls", "berth", "timestep", "current", "wind", "vessel_xml", "follow_camera",
-                   "hydrodynamics_plugin")
+                   "hydrodynamics_plugin", "contact_sensors")
 
 
 def hull_prefix(i: int, n: int) -> str:
@@ -308,6 +308,9 @@ def build_spec(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs:
         raise ValueError(f"hydrodynamics_plugin must be True or False, got {with_plugin!r}")
     if with_plugin:
         plugin.require()
+    contact_sensors = kwargs.get("contact_sensors", False)
+    if not isinstance(contact_sensors, bool):
+        raise ValueError(f"contact_sensors must be True or False, got {contact_sensors!r}")
 
     h = get_harbour(harbour)
     if berth is not None:
@@ -356,7 +359,22 @@ def build_spec(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs:
         plugin.add_instances(spec, [hull_prefix(i, n_hulls) for i in range(n_hulls)],
                              current_speed=current[0], current_direction=current[1],
                              wind_speed=wind[0], wind_direction=wind[1])
+    if contact_sensors:
+        _add_contact_sensors(spec, n_hulls)
     return spec
+
+
+def _add_contact_sensors(spec: mujoco.MjSpec, n_hulls: int) -> None:
+    """One ``<contact>`` sensor per hull, ``<prefix>contact``: the number of contacts of the hull
+    geom (``data="found"``), computed with the positions (sensor stage POS), so that a program
+    which sees only sensordata after each ``mj_step`` (``mujoco.batch``'s rollout) sees which
+    hulls touched. Hull geoms collide with obstacles only (contype 1, conaffinity 0, and
+    obstacles the reverse), so any contact is a contact with an obstacle."""
+    for i in range(n_hulls):
+        p = hull_prefix(i, n_hulls)
+        spec.add_sensor(name=p + "contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=p + "hull",
+                        intprm=[1, 0, 1])  # data "found", reduce none, num 1
 
 
 # Composing a scene (n hull copies attached to one spec, their keyframes merged, the harbour's
@@ -381,7 +399,8 @@ def _scene_key(harbour, n_hulls, kwargs: dict) -> tuple | None:
         st = vessel.stat()
     except OSError:
         return None
-    rest = tuple(sorted((k, tuple(v) if isinstance(v, (list, tuple)) else v)
+    # The type too: True and 1 hash alike, and a cached True must not let a 1 past the checks.
+    rest = tuple(sorted((k, type(v).__name__, tuple(v) if isinstance(v, (list, tuple)) else v)
                         for k, v in kwargs.items() if k != "vessel_xml"))
     key = (id(h), n_hulls, str(vessel.resolve()), st.st_size, st.st_mtime_ns, rest)
     try:
@@ -407,6 +426,8 @@ def build_scene(harbour: Harbour | str = "trondheim", n_hulls: int = 1, **kwargs
         hydrodynamics_plugin: declare one ``dockbench.hydrodynamics`` plugin instance per hull
             (``envs.plugin``), so that ``mj_step`` applies the water forces, with ``current``
             and ``wind`` as the weather after ``mj_resetData``.
+        contact_sensors: add a ``<prefix>contact`` sensor per hull (``_add_contact_sensors``):
+            the number of its contacts, in sensordata after every ``mj_step``.
 
     Raises ValueError (never TypeError) for unknown arguments or bad values.
     """

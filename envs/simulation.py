@@ -6,7 +6,8 @@ agree. The model comes from ``compose.build_scene`` (hulls never collide with
 each other, only with the harbour), the hydrodynamics from the engine plugin
 (``physics="plugin"``, the default where it is built: ``envs.plugin``) or from
 ``hydrodynamics``'s compiled kernel (``physics="kernel"``); the two give the
-same bits.
+same bits. ``physics="batch"`` is the plugin's model with a contact sensor per hull,
+for the batched env, which then runs the substeps through ``mujoco.batch``.
 
 Stepping uses raw ``mj_step1``/``mj_step2`` (with the kernel's forces between
 them; no global ``mjcb_passive``), with indices resolved once by name
@@ -67,7 +68,7 @@ def wrap_angle(a):
 class HarbourSimulation:
     """n hulls in one harbour; state, actuation, sensing by index arrays."""
 
-    PHYSICS = ("auto", "plugin", "kernel")
+    PHYSICS = ("auto", "plugin", "kernel", "batch")
 
     def __init__(self, n_hulls: int = 1, *, harbour: str = "trondheim", frame_skip: int = 5,
                  timestep: float | None = None, current_speed: float = 0.0,
@@ -81,7 +82,7 @@ class HarbourSimulation:
             raise ValueError(f"sensor_range must be finite and > 0 m, got {sensor_range!r}")
         if physics not in self.PHYSICS:
             raise ValueError(f"physics must be one of {list(self.PHYSICS)}, got {physics!r}")
-        if physics == "plugin":
+        if physics in ("plugin", "batch"):
             plugin.require()
         self.n = n = int(n_hulls)
         self.frame_skip = int(frame_skip)
@@ -89,14 +90,17 @@ class HarbourSimulation:
         self.harbour = compose.get_harbour(harbour)
         # "plugin": the model's engine plugin applies the water forces inside every mj_step;
         # "kernel": the compiled step adds them between mj_step1 and mj_step2. Same bits.
-        self.uses_plugin = physics == "plugin" or (physics == "auto" and plugin.AVAILABLE)
-        self.physics = "plugin" if self.uses_plugin else "kernel"
+        # "batch": the plugin's model with a contact sensor per hull, which the batched env steps
+        # through mujoco.batch (``episodes.CompiledModels``); stepped alone, it steps as "plugin".
+        self.uses_plugin = physics in ("plugin", "batch") or (physics == "auto" and plugin.AVAILABLE)
+        self.physics = "batch" if physics == "batch" else ("plugin" if self.uses_plugin else "kernel")
         disturbance = dict(current_speed=current_speed, current_direction=current_direction,
                            wind_speed=wind_speed, wind_direction=wind_direction)
         self.model = m = compose.build_scene(self.harbour, n_hulls=n, timestep=timestep,
                                              current=(current_speed, current_direction),
                                              wind=(wind_speed, wind_direction),
-                                             hydrodynamics_plugin=self.uses_plugin)
+                                             hydrodynamics_plugin=self.uses_plugin,
+                                             contact_sensors=self.physics == "batch")
         self.data = d = mujoco.MjData(m)
         self.control_dt = m.opt.timestep * self.frame_skip
         # Farthest any hull point can move in one control step, with a factor 2 of margin:
@@ -133,6 +137,18 @@ class HarbourSimulation:
         self.obstacle_centre, self.obstacle_radius = compose.obstacle_bounding_circles(m, self.obstacle_geoms)
         self.geom_is_obstacle = np.zeros(m.ngeom, dtype=bool)
         self.geom_is_obstacle[self.obstacle_geoms] = True
+        #: sensordata index of each hull's contact sensor (physics "batch"), else -1
+        self.hull_contact_sensor = np.full(n, -1, dtype=np.int64)
+        if self.physics == "batch":
+            self.hull_contact_sensor[:] = [m.sensor_adr[_id(m, mujoco.mjtObj.mjOBJ_SENSOR, p + "contact")]
+                                           for p in self.prefixes]
+            # The sensors count every contact of a hull geom; the env counts those with obstacles.
+            ct, ca = m.geom_contype, m.geom_conaffinity
+            h = self.hull_geom[0]
+            partners = np.flatnonzero(((ct[h] & ca) | (ct & ca[h])) != 0)
+            if not np.all(self.geom_is_obstacle[partners]):
+                raise ValueError(f"physics 'batch' needs hull geoms that collide with obstacles only; geoms "
+                                 f"{sorted(set(partners) - set(self.obstacle_geoms))} collide with them too")
 
         berth = _id(m, S, "berth")
         self.berth_xy = m.site_pos[berth, :2].copy()
@@ -189,10 +205,12 @@ class HarbourSimulation:
             hull_geoms=self._hull_geoms32, obstacle_geoms=self._obstacle_geoms32,
             obstacle_centre=self.obstacle_centre, obstacle_radius=self.obstacle_radius, fromto=self._fromto,
             qpos_adr=self.qpos_adr, dof_adr=self.dof_adr, az_qpos_adr=self.az_qpos_adr,
-            thrust_actadr=self.thrust_actadr, berth=self._berth, contact=self.contact, **o)
+            thrust_actadr=self.thrust_actadr, berth=self._berth, contact=self.contact,
+            contact_sensor=self.hull_contact_sensor, **o)
         self.control_dims = dict(model_addr=m._address, data_addr=d._address, frame_skip=self.frame_skip, n=n,
                                  nq=m.nq, nv=m.nv, na=m.na, nu=m.nu, ngeom=m.ngeom,
-                                 nobst=len(self._obstacle_geoms32), hydro_forces=int(not self.uses_plugin))
+                                 nobst=len(self._obstacle_geoms32), hydro_forces=int(not self.uses_plugin),
+                                 nsensordata=m.nsensordata)
         self.control_scalars = dict(contact_margin=self.contact_margin, control_dt=self.control_dt,
                                     slew_rate=float(self.slew_rate), hull_radius=self.hull_radius,
                                     sensor_range=self.sensor_range)

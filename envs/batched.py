@@ -108,7 +108,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
         #: whether the substeps run through mujoco.batch (physics "batch")
         self.batched_physics = physics == "batch"
         if self.batched_physics:
-            self._compiled.use_batch(self.threads)
+            self._compiled.use_batch(self._shares)
         self._layout = None  # (row shape, dtype, byte offset, bytes) of each StepResult field, from the first step
         self.sim = self.chunks[0].sim  # the first model: rendering, geometry
         self.single_observation_space, self.single_action_space = self.config.spaces()
@@ -309,7 +309,7 @@ class AsvDockingVectorEnv(gym.vector.VectorEnv):
             acts, copies = np.ascontiguousarray(a, dtype=np.float64), self._copies.copy()
             copies[:, 1] += buf.ctypes.data
             if self.batched_physics:
-                self._compiled.step_batched(acts, self._shares, copies, self._run_shares)
+                self._compiled.step_batched(acts, copies, self._run_shares)
                 self._compiled.after_step()
                 return res
 

@@ -486,65 +486,75 @@ class CompiledModels:
         """Step ``models`` (indices, in this order) with the rows of ``actions`` ((N, 5) float64, C order)."""
         _kernels.control_steps(self.refs, self.dims, self.scalars, actions, self.first_row, models, copies)
 
-    def use_batch(self, threads: int) -> None:
-        """Run every model's substeps through ``mujoco.batch`` on ``threads`` threads (``step_batched``).
+    def use_batch(self, shares: list[np.ndarray]) -> None:
+        """Run every model's substeps through ``mujoco.batch`` (``step_batched``), ``shares[i]``
+        the models that thread i of the env steps.
 
-        Models of one MjData layout share a ``Batch``, each simulation on its own model
-        (``set_models``: the model's own parameters and contact switch). The substeps are
-        ``Batch.rollout``'s ``mj_step`` calls, which give the bits of the MjData's own
-        ``mj_step1``/``mj_step2``; the kernel does the rest of the step on the model's MjData
-        before and after, with the state copied across (``_kernels.batch_begin``/``batch_end``).
-        Each model needs its contact sensors (``HarbourSimulation(physics="batch")``): the
-        substeps' contacts exist only inside the batch's call, and the sensors report them.
+        Each thread has its own batches, one thread each, over the models of its share that give
+        MjData the same sizes (``set_models``: every simulation on its own model, with the
+        model's own parameters and contact switch), so a step hands work to the threads once,
+        as the other paths do. The substeps are ``Batch.rollout``'s ``mj_step`` calls, which give
+        the bits of the MjData's own ``mj_step1``/``mj_step2``; the kernel does the rest of the
+        step on the model's MjData before and after, with the state copied across
+        (``_kernels.batch_begin``/``batch_end``). Each model needs its contact sensors
+        (``HarbourSimulation(physics="batch")``): the substeps' contacts exist only inside the
+        batch's call, and the sensors report them.
         """
         import mujoco.batch
 
         if not all(ep.sim.physics == "batch" for ep in self.episodes):
             raise ValueError("stepping through mujoco.batch needs every model built with physics='batch'")
         spec = int(mujoco.mjtState.mjSTATE_INTEGRATION)
-        # Models that give MjData the same sizes share a batch (``set_models`` checks the rest):
-        # the models of one variant and hull count, whatever their weather.
-        groups: dict[tuple, list[int]] = {}
-        for k, ep in enumerate(self.episodes):
-            m = ep.sim.model
-            key = (m.nq, m.nv, m.na, m.nu, m.nbody, m.njnt, m.ngeom, m.nsite, m.nmesh, m.nsensordata,
-                   m.npluginstate, m.narena)
-            groups.setdefault(key, []).append(k)
-        self.spec, self._batch_threads, self._batch_pid = spec, int(threads), os.getpid()
+        self.spec, self._shares, self._batch_pid = spec, [np.asarray(sh, dtype=np.int64) for sh in shares], os.getpid()
         self.rows = np.zeros(len(self.episodes), dtype=np.int64)
         self.recorded = np.zeros(len(self.episodes), dtype=np.int64)
-        self.batches = []
+        self.batches: list[list[tuple]] = []  # per share: (Batch, its record arrays)
         frame_skip = int(self.dims[0, 2])
-        for ks in groups.values():
-            models = [self.episodes[k].sim.model for k in ks]
-            b = mujoco.batch.Batch(models[0], len(ks), nthread=min(int(threads), len(ks)))
-            b.set_models(models)
-            if b.state.shape != (len(ks), mujoco.mj_stateSize(models[0], spec)) or not b.state.flags.c_contiguous:
-                raise RuntimeError(f"mujoco.batch's state rows are not the mjSTATE_INTEGRATION rows expected: "
-                                   f"{b.state.shape}")
-            rec = np.zeros((len(ks), frame_skip, models[0].nsensordata))
-            for i, k in enumerate(ks):
-                self.rows[k] = b.state.ctypes.data + i * b.state.strides[0]
-                self.recorded[k] = rec.ctypes.data + i * rec.strides[0]
-            self.batches.append((b, rec, {"sensordata": rec}))
+        for share in self._shares:
+            # Models that give MjData the same sizes share a batch (``set_models`` checks the rest):
+            # the models of one variant and hull count, whatever their weather.
+            groups: dict[tuple, list[int]] = {}
+            for k in share:
+                m = self.episodes[k].sim.model
+                key = (m.nq, m.nv, m.na, m.nu, m.nbody, m.njnt, m.ngeom, m.nsite, m.nmesh, m.nsensordata,
+                       m.npluginstate, m.narena)
+                groups.setdefault(key, []).append(int(k))
+            mine = []
+            for ks in groups.values():
+                models = [self.episodes[k].sim.model for k in ks]
+                b = mujoco.batch.Batch(models[0], len(ks), nthread=1)
+                b.set_models(models)
+                if b.state.shape != (len(ks), mujoco.mj_stateSize(models[0], spec)) or not b.state.flags.c_contiguous:
+                    raise RuntimeError(f"mujoco.batch's state rows are not the mjSTATE_INTEGRATION rows expected: "
+                                       f"{b.state.shape}")
+                rec = np.zeros((len(ks), frame_skip, models[0].nsensordata))
+                for i, k in enumerate(ks):
+                    self.rows[k] = b.state.ctypes.data + i * b.state.strides[0]
+                    self.recorded[k] = rec.ctypes.data + i * rec.strides[0]
+                mine.append((b, {"sensordata": rec}))
+            self.batches.append(mine)
 
-    def step_batched(self, actions: np.ndarray, shares: list[np.ndarray], copies: np.ndarray, run) -> None:
+    def step_batched(self, actions: np.ndarray, copies: np.ndarray, run) -> None:
         """``step`` of every model, its substeps through ``mujoco.batch`` (``use_batch`` first);
-        ``run(fn)`` calls ``fn(i)`` for every share ``i`` of ``shares`` (the env's threads)."""
+        ``run(fn)`` calls ``fn(i)`` for every share ``i``, each on its own thread."""
         if self._batch_pid != os.getpid():  # a forked child has the batches but not their threads
-            self.use_batch(self._batch_threads)
-        every = np.concatenate(shares)
-        _kernels.batch_begin(self.refs, self.dims, self.scalars, actions, self.first_row, every, self.rows,
-                             self.spec)
+            self.use_batch(self._shares)
         frame_skip = int(self.dims[0, 2])
-        for b, rec, out in self.batches:
-            before = b.warning.copy()
-            b.rollout(frame_skip, record=("sensordata",), out=out)
-            if not np.array_equal(b.warning, before):
-                raise RuntimeError("MuJoCo warned in a substep (mujoco.batch stops such a simulation, the "
-                                   f"env's other paths go on): warnings {b.warning.tolist()}")
-        run(lambda i: _kernels.batch_end(self.refs, self.dims, self.scalars, self.first_row, shares[i], self.rows,
-                                         self.spec, self.recorded, copies))
+
+        def share(i: int) -> None:
+            models = self._shares[i]
+            _kernels.batch_begin(self.refs, self.dims, self.scalars, actions, self.first_row, models, self.rows,
+                                 self.spec)
+            for b, out in self.batches[i]:
+                before = b.warning.copy()
+                b.rollout(frame_skip, record=("sensordata",), out=out)
+                if not np.array_equal(b.warning, before):
+                    raise RuntimeError("MuJoCo warned in a substep (mujoco.batch stops such a simulation, the "
+                                       f"env's other paths go on): warnings {b.warning.tolist()}")
+            _kernels.batch_end(self.refs, self.dims, self.scalars, self.first_row, models, self.rows, self.spec,
+                               self.recorded, copies)
+
+        run(share)
 
     def after_step(self) -> None:
         """Once all models have stepped: each one's Python share of the step (``after_control``)."""

@@ -45,9 +45,12 @@ def test_batch_steps_the_bits_of_the_plugin_path(threads):
     ref, crashes, ends = trace(envs.make_vec(40, physics="plugin", threads=1, max_episode_steps=100), 250, 5)
     env = envs.make_vec(40, physics="batch", threads=threads, max_episode_steps=100)
     assert env.batched_physics
-    batches = [b for b, _, _ in env._compiled.batches]
-    assert sorted(b.nsim for b in batches) == [1, 2]  # the 8-hull model has its own layout
-    assert all(isinstance(b, mujoco.batch.Batch) and b.nthread == min(threads, b.nsim) for b in batches)
+    batches = [b for share in env._compiled.batches for b, _ in share]
+    # one thread: the two 16-hull models in one batch, the 8-hull model (another layout) in its
+    # own; two threads: models 0 and 2 on one, model 1 on the other, each its own batches
+    assert sorted(b.nsim for b in batches) == ([1, 2] if threads == 1 else [1, 1, 1])
+    assert len(env._compiled.batches) == threads
+    assert all(isinstance(b, mujoco.batch.Batch) and b.nthread == 1 for b in batches)
     got, *_ = trace(env, 250, 5)
     assert crashes > 0 and ends > crashes  # contacts and resets were exercised
     assert np.array_equal(ref, got)
@@ -66,7 +69,7 @@ def test_batch_steps_a_mix_of_harbours_as_the_plugin_path_does():
     ids = ["AsvDocking-v0", "AsvDockingVagenWeather-v0"]
     ref, *_ = trace(envs.make_mixed_vec(16, ids, physics="plugin", hulls_per_model=4, threads=1), 100, 8)
     env = envs.make_mixed_vec(16, ids, physics="batch", hulls_per_model=4, threads=2)
-    assert len(env._compiled.batches) == 2
+    assert sum(len(share) for share in env._compiled.batches) == 2  # the two harbours, one thread's each
     got, *_ = trace(env, 100, 8)
     assert np.array_equal(ref, got)
 

@@ -357,6 +357,21 @@ if STEP_AVAILABLE:
                 contact[h2] = True
 
     @numba.njit(cache=False, nogil=True)
+    def _far(obstacle_distance, contact_margin):
+        """Every hull farther than ``contact_margin`` from the obstacles at the last observation:
+        none can touch one within the control step, so its substeps may skip contacts."""
+        for i in range(obstacle_distance.shape[0]):
+            if not obstacle_distance[i] > contact_margin:
+                return False
+        return True
+
+    @numba.njit(cache=False, nogil=True)
+    def _switch_contacts(model_addr, layout, on):
+        """Contacts on or off in the model (opt.disableflags' mjDSBL_CONTACT)."""
+        flags = model_addr + layout[4]
+        _store_i32(flags, (_load_i32(flags) & ~_DSBL_CONTACT) if on else (_load_i32(flags) | _DSBL_CONTACT))
+
+    @numba.njit(cache=False, nogil=True)
     def physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, forces, qpos, qvel, qfrc_actuator,
                      qfrc_applied, qfrc_passive, psi_adr, dof_adr, cur, wind, wind_on, coef, K, L, geom_hull,
                      geom_is_obstacle, obstacle_distance, contact):
@@ -370,13 +385,9 @@ if STEP_AVAILABLE:
         touched an obstacle in any substep or the refreshed state.
         """
         contact[:] = False
-        far = True
-        for i in range(obstacle_distance.shape[0]):
-            if not obstacle_distance[i] > contact_margin:
-                far = False
-        flags = model_addr + layout[4]
+        far = _far(obstacle_distance, contact_margin)
         if far:
-            _store_i32(flags, _load_i32(flags) | _DSBL_CONTACT)
+            _switch_contacts(model_addr, layout, False)
         for _ in range(frame_skip):
             _step1(model_addr, data_addr)
             if forces:
@@ -386,7 +397,7 @@ if STEP_AVAILABLE:
             _step2(model_addr, data_addr)
             _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
         if far:
-            _store_i32(flags, _load_i32(flags) & ~_DSBL_CONTACT)
+            _switch_contacts(model_addr, layout, True)
         _kinematics(model_addr, data_addr)
         _collision(model_addr, data_addr)
         _mark_contacts(data_addr, layout, geom_hull, geom_is_obstacle, contact)
@@ -414,10 +425,8 @@ if STEP_AVAILABLE:
     def _control(refs, dims, scalars, actions, phase, substeps):
         """``control_step`` whole (``phase`` 0), or split around its substeps for a caller that
         steps the physics itself (``batch_begin``, ``batch_end``): phase 1 runs what comes
-        before the substeps and returns whether contacts may be skipped in them (every hull
-        farther than contact_margin from the obstacles, as ``physics_step`` decides); phase 2
-        what comes after, from ``substeps``: the sensordata after each substep (frame_skip,
-        nsensordata), whose contact sensors mark the hulls that touched."""
+        before the substeps, phase 2 what comes after, from ``substeps``: the sensordata after
+        each substep (frame_skip, nsensordata), whose contact sensors mark the hulls that touched."""
         model_addr, data_addr, frame_skip, max_steps = dims[0], dims[1], dims[2], dims[3]
         n, nq, nv, na, nu, ngeom, nobst, nparam = dims[4], dims[5], dims[6], dims[7], dims[8], dims[9], dims[10], \
             dims[11]
@@ -486,10 +495,7 @@ if STEP_AVAILABLE:
             apply_commands(acts, done, command_high, command_low, ctrl, act, thrust_act, thrust_scale, slew_act,
                            slew_actadr, control_dt, slew_rate, commands)
         if phase == 1:
-            for i in range(n):
-                if not d_o[i] > contact_margin:
-                    return False
-            return True
+            return
         if phase == 0:
             physics_step(model_addr, data_addr, layout, frame_skip, contact_margin, forces, qpos, qvel,
                          qfrc_actuator, qfrc_applied, qfrc_passive, psi_adr, hydro_dof_adr, cur, wind, wind_on, coef,
@@ -522,7 +528,6 @@ if STEP_AVAILABLE:
                 np.arange(n), C(_pointer(refs[68], f8), (n, 6)), pose, nu_, obs, C(_pointer(refs[69], f8), n), berth,
                 C(_pointer(refs[70], f8), (n, 9)), C(_pointer(refs[71], f8), (n, ring, 9)), steps, dims[20],
                 C(_pointer(refs[72], f8), (n, 9)))
-        return False
 
     @numba.njit(cache=False, nogil=True)
     def control_steps(refs, dims, scalars, actions, first_row, models, copies):
@@ -558,11 +563,10 @@ if STEP_AVAILABLE:
         (mjtState ``spec``) copied to address ``rows[k]``, a row of the batch's state."""
         for k in models:
             n, r0 = dims[k, 4], first_row[k]
-            far = _control(refs[k], dims[k], scalars[k], actions[r0:r0 + n], 1, np.empty((0, 0)))
+            _control(refs[k], dims[k], scalars[k], actions[r0:r0 + n], 1, np.empty((0, 0)))
             model_addr, data_addr, layout = dims[k, 0], dims[k, 1], numba.carray(_pointer(refs[k, 8], np.int64), 5)
-            if far:
-                flags = model_addr + layout[4]
-                _store_i32(flags, _load_i32(flags) | _DSBL_CONTACT)
+            if _far(numba.carray(_pointer(refs[k, 36], np.float64), n), scalars[k, 0]):
+                _switch_contacts(model_addr, layout, False)
             _get_state(model_addr, data_addr, rows[k], spec)
 
     @numba.njit(cache=False, nogil=True)
@@ -573,8 +577,9 @@ if STEP_AVAILABLE:
         for k in models:
             n, r0 = dims[k, 4], first_row[k]
             model_addr, data_addr, layout = dims[k, 0], dims[k, 1], numba.carray(_pointer(refs[k, 8], np.int64), 5)
-            flags = model_addr + layout[4]
-            _store_i32(flags, _load_i32(flags) & ~_DSBL_CONTACT)
+            # The last observation's distances still (phase 2 renews them): the same decision as batch_begin's.
+            if _far(numba.carray(_pointer(refs[k, 36], np.float64), n), scalars[k, 0]):
+                _switch_contacts(model_addr, layout, True)
             _set_state(model_addr, data_addr, rows[k], spec)
             block = numba.carray(_pointer(recorded[k], np.float64), (dims[k, 2], dims[k, 24]))
             _control(refs[k], dims[k], scalars[k], np.empty((0, 5)), 2, block)

@@ -546,9 +546,8 @@ class CompiledModels:
             _kernels.batch_begin(self.refs, self.dims, self.scalars, actions, self.first_row, models, self.rows,
                                  self.spec)
             for b, out in self.batches[i]:
-                before = b.warning.copy()
                 b.rollout(frame_skip, record=("sensordata",), out=out)
-                if not np.array_equal(b.warning, before):
+                if b.warning.any():  # the counters only grow, and the first warning stops the env
                     raise RuntimeError("MuJoCo warned in a substep (mujoco.batch stops such a simulation, the "
                                        f"env's other paths go on): warnings {b.warning.tolist()}")
             _kernels.batch_end(self.refs, self.dims, self.scalars, self.first_row, models, self.rows, self.spec,
